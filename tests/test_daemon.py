@@ -278,6 +278,7 @@ def _start_with_rt_options(tmp: Path, exe: list[str]) -> None:
         assert st["fault"] is None and st["state"] == "IDLE", (ready, st["fault"])
         assert st["daemon"]["rt"]["mlockall"].startswith("applied"), st["daemon"]["rt"]
         assert not st["daemon"]["rt"]["sched_fifo"].startswith("not"), st["daemon"]["rt"]
+        assert st["daemon"]["rt"]["compiler_pages"].startswith("released"), st["daemon"]["rt"]
         cfg = d.call("config.get", {"key": "servos"})["servos"]
     finally:
         rc = d.stop()  # the candump log is complete once the daemon has closed it

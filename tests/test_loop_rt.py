@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import gc
 import os
+import subprocess
 import sys
 
 from tactiled.config import RuntimeConfig
@@ -97,3 +98,49 @@ def test_a_companion_started_by_the_fifo_loop_runs_sched_other(tmp_path):
     finally:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         link.shutdown()
+
+
+RELEASE_SCRIPT = """
+import numpy as np
+from tactiled.imaging import kernels
+from tactiled.runtime.rt import release_compiler_pages
+
+
+def llvm_kb():
+    kb, cur = 0, ""
+    for line in open("/proc/self/smaps"):
+        if line[:1] in "0123456789abcdef" and "-" in line.split()[0]:
+            cur = line
+        elif line.startswith("Rss:") and "libllvmlite" in cur:
+            kb += int(line.split()[1])
+    return kb
+
+
+kernels.warm()
+flat = np.arange(200, dtype=np.uint8)
+before = llvm_kb(), kernels.get("background")(flat, np.arange(0, 200, 7), 190)
+status = release_compiler_pages()
+after = llvm_kb(), kernels.get("background")(flat, np.arange(0, 200, 7), 190)
+print(before[0], after[0], before[1] == after[1], status)
+"""
+
+
+def test_compiler_pages_are_released_and_the_kernels_still_run():
+    """After the kernels are loaded, LLVM's pages leave RAM; the compiled kernels stay."""
+    out = subprocess.run(
+        [sys.executable, "-c", RELEASE_SCRIPT], capture_output=True, text=True, check=True
+    ).stdout.split(maxsplit=3)
+    before_kb, after_kb, same, status = int(out[0]), int(out[1]), out[2], out[3]
+    assert before_kb > 20_000, before_kb  # LLVM was loaded (tens of MB resident)
+    assert after_kb < before_kb / 4, (before_kb, after_kb, status)
+    assert same == "True"
+    assert status.startswith("released ("), status
+
+
+def test_compiler_pages_not_loaded_is_reported():
+    out = subprocess.run(
+        [sys.executable, "-c", "from tactiled.runtime.rt import release_compiler_pages as r; "
+         "print(r())"],
+        capture_output=True, text=True, check=True,
+    ).stdout.strip()  # fmt: skip
+    assert out == "not loaded"

@@ -32,7 +32,7 @@ from tactiled.runtime.companion_link import CompanionLink, open_companion
 from tactiled.runtime.loop import Runtime
 from tactiled.runtime.notify import Notifier
 from tactiled.runtime.paths import resolve_socket_path
-from tactiled.runtime.rt import apply_rt_options, freeze_gc, trim_heap
+from tactiled.runtime.rt import apply_rt_options, freeze_gc, release_compiler_pages, trim_heap
 from tactiled.runtime.sources import CameraSource
 from tactiled.types import FINGERS, Frame
 
@@ -283,6 +283,8 @@ def _run_loop(
     trim_heap()
     rt.info["rt"] = apply_rt_options(cfg.runtime)
     rt.info["rt"]["gc_freeze"] = freeze_gc(cfg.runtime.gc_freeze)
+    # Every kernel was compiled when the pipelines (and the twin) were built.
+    rt.info["rt"]["compiler_pages"] = release_compiler_pages()
     if sim:
         t0[0] = time.monotonic_ns()  # the twin's time starts with the loop
     try:

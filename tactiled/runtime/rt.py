@@ -127,6 +127,53 @@ def trim_heap() -> None:
         pass  # not glibc: nothing to trim
 
 
+MADV_PAGEOUT = 21  # Linux ≥ 5.4
+COMPILER_LIBRARY = "libllvmlite"  # numba's LLVM: one shared library of ~100 MB
+
+
+def release_compiler_pages(maps_path: str = "/proc/self/maps") -> str:
+    """Unlock and page out the JIT compiler's code once every kernel is compiled.
+
+    The compiled kernels live in their own anonymous pages; LLVM itself (about 70 MB resident
+    after loading the kernels from numba's cache) runs only to compile or load them, which
+    happens before the loop starts. Its pages are clean file pages: paged out, they cost the
+    loop nothing unless something compiles again (then they are read back, unlocked).
+    Returns the status text; never raises.
+    """
+    if "llvmlite" not in sys.modules:
+        return "not loaded"
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.munlock.argtypes = [ctypes.c_void_p, ctypes.c_size_t]
+        libc.madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
+        ranges = []
+        with open(maps_path) as f:
+            for line in f:
+                fields = line.split()
+                if len(fields) > 5 and COMPILER_LIBRARY in fields[5]:
+                    lo, hi = (int(x, 16) for x in fields[0].split("-"))
+                    ranges.append((lo, hi - lo))
+        before_kb = _rss_kb()
+        for addr, size in ranges:
+            libc.munlock(addr, size)  # fails harmlessly where nothing was locked
+            if libc.madvise(addr, size, MADV_PAGEOUT) != 0:
+                err = ctypes.get_errno()
+                return f"kept: madvise(MADV_PAGEOUT): {os.strerror(err)}"
+        freed_mb = max(0, before_kb - _rss_kb()) / 1024
+    except (OSError, AttributeError) as e:
+        return f"kept: {e}"
+    log.info("runtime: JIT compiler pages released (%.0f MB)", freed_mb)
+    return f"released ({freed_mb:.0f} MB of LLVM code paged out after the kernels were loaded)"
+
+
+def _rss_kb() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    return 0
+
+
 def freeze_gc(enabled: bool) -> str:
     """After start-up: move every live object to the permanent generation and stop automatic
     collection, so the loop never pauses for a full collection; ``collect_in_slack`` does the
