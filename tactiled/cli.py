@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
-import pkgutil
 import sys
 
 import tactiled
@@ -60,6 +59,8 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     if only is not None:
         names = [only]  # a client: no twin (its cameras and drives import OpenCV, canopen)
     else:
+        import pkgutil  # here: a client command needs no module scan
+
         importlib.import_module("tactiled.sim")  # plugs the twin's camera and drives in
 
         names = sorted(m.name for m in pkgutil.iter_modules(tactiled.commands.__path__))

@@ -13,8 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import tactiled
 
@@ -45,19 +44,19 @@ class ProtocolError(Exception):
         self.req_id = req_id
 
 
-@dataclass(frozen=True)
-class Param:
+# NamedTuples, not dataclasses: every client command imports this module, and dataclasses
+# (with inspect and ast) is a tenth of a bare client's start-up.
+class Param(NamedTuple):
     kind: str  # "number" | "int" | "str" | "bool"
     required: bool = False
     gt: float | None = None
     le: float | None = None
 
 
-@dataclass(frozen=True)
-class Method:
+class Method(NamedTuple):
     name: str
     changes_state: bool  # needs a privileged peer (root, the daemon's user or the socket group)
-    params: dict[str, Param] = field(default_factory=dict)
+    params: dict[str, Param] | None = None
     doc: str = ""
     debug: bool = False  # exists only when the daemon runs with --debug-methods
 
@@ -101,8 +100,7 @@ METHODS: dict[str, Method] = {
 }
 
 
-@dataclass(frozen=True)
-class Request:
+class Request(NamedTuple):
     id: Any
     method: str
     params: dict[str, Any]
@@ -206,15 +204,16 @@ def parse_request(line: bytes, debug_methods: bool = False) -> Request:
         params = {}
     if not isinstance(params, dict):
         raise ProtocolError(INVALID_PARAMS, f"{method}: params must be an object", req_id)
-    unknown = set(params) - set(spec.params)
+    spec_params = spec.params or {}
+    unknown = set(params) - set(spec_params)
     if unknown:
         names = ", ".join(sorted(str(u)[:32] for u in unknown))
-        allowed = ", ".join(spec.params) or "none"
+        allowed = ", ".join(spec_params) or "none"
         raise ProtocolError(
             INVALID_PARAMS, f"{method}: unknown params {names} (allowed: {allowed})", req_id
         )
     clean: dict[str, Any] = {}
-    for name, p in spec.params.items():
+    for name, p in spec_params.items():
         if name in params:
             clean[name] = _check_param(method, name, p, params[name], req_id)
         elif p.required:
