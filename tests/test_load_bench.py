@@ -22,6 +22,8 @@ OLD_KEYS = {
     "idle_lateness_us_max",
     "slip_to_bus_us_p99",
     "loop_rss_mb",
+    "loop_shared_mb",
+    "loop_pss_mb",
     "companion_rss_mb",
     *(f"load_{k}{s}" for k in load.LOAD_KEYS for s in ("", "_other")),
 }
@@ -65,7 +67,8 @@ def test_run_reports_the_twin_beside_the_old_keys(monkeypatch):
     def fake_run(tmp, rt, load_on, duration_s, keep=False, *, fleet=False, cpu_hogs=True):
         calls.append({"rt": rt, "load": load_on, "duration_s": duration_s, "fleet": fleet})
         r = {k: 0 for k in (*load.LOAD_KEYS, "decision_to_bus_us_p99")}
-        r |= {"loop_rss_mb": 1.0, "companion_rss_mb": 1.0}
+        r |= {"loop_rss_mb": 1.0, "companion_rss_mb": 1.0, "loop_shared_mb": 1.0}
+        r |= {"loop_pss_mb": 1.0}
         if fleet:
             r |= {k: 1 for k in (*load.FLEET_KEYS, "zenoh")}
         return r, SimpleNamespace(sock=Path(tmp) / "c.sock", stop=lambda: None)

@@ -31,7 +31,10 @@ own figures from READY on), ``load_late_causes`` (the cycles ≥ 0.5 ms late by 
 ``status.loop.late_cycles``), ``load_recording_state``, ``slip_to_bus_us_p99`` (frame arrival
 → a command decided at that frame on the bus: contact, class stop and re-push decisions),
 ``loop_rss_mb`` and ``companion_rss_mb`` (VmRSS at the end of the RT load run; with
-mlockall the loop's pages are locked as touched), ``cli_status_ms_p50`` (`tactiled status`, a whole
+mlockall the loop's pages are locked as touched; LLVM's code is paged out once the kernels are
+loaded), ``loop_shared_mb`` (the part of the loop's RSS that is the shared-memory rings to the
+companion, counted in both processes' RSS) and ``loop_pss_mb`` (proportional set size: shared
+pages divided among the processes mapping them), ``cli_status_ms_p50`` (`tactiled status`, a whole
 CLI process with its bytecode compiled, as an install has it, against the idle daemon)
 against ``bare_client_ms_p50`` (a bare Python socket client doing the same request).
 """
@@ -100,13 +103,15 @@ def end_process(proc: subprocess.Popen, timeout_s: float = 20.0) -> int:
     return proc.returncode
 
 
-def _rss_mb(pid: int | None) -> float | None:
+def _rss_mb(pid: int | None, field: str = "VmRSS", path: str = "status") -> float | None:
+    """A memory figure of /proc/PID/<path> in MB (VmRSS; RssShmem: its shared-memory part;
+    Pss of smaps_rollup: shared pages divided among the processes that map them)."""
     if pid is None:
         return None
     try:
-        with open(f"/proc/{pid}/status", encoding="ascii") as f:
+        with open(f"/proc/{pid}/{path}", encoding="ascii") as f:
             for line in f:
-                if line.startswith("VmRSS:"):
+                if line.startswith(field + ":"):
                     return round(int(line.split()[1]) / 1024, 1)
     except OSError:
         return None
@@ -326,6 +331,9 @@ def _run(
             "state": st["state"],
             "sched": st["daemon"]["rt"]["sched_fifo"],
             "loop_rss_mb": _rss_mb(d.proc.pid),
+            # of which the shared hand-off rings to the companion (mapped by both)
+            "loop_shared_mb": _rss_mb(d.proc.pid, "RssShmem"),
+            "loop_pss_mb": _rss_mb(d.proc.pid, "Pss", "smaps_rollup"),
             "companion_rss_mb": _rss_mb(companion),
             "recording_state": (st["daemon"].get("recording") or {}).get("state"),
             **counts,
@@ -438,7 +446,8 @@ def run(quick: bool) -> dict[str, Any]:
                 out[f"load_{key}{suffix}"] = r[key]
             if not suffix:
                 out["slip_to_bus_us_p99"] = r["decision_to_bus_us_p99"]
-                out["loop_rss_mb"] = r["loop_rss_mb"]
+                for key in ("loop_rss_mb", "loop_shared_mb", "loop_pss_mb"):
+                    out[key] = r[key]
                 out["companion_rss_mb"] = r["companion_rss_mb"]
                 # the twin right after: the same options and load, plus publishing and MCAP
                 out.update(fleet_twin(root, rt, duration_s))
