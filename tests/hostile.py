@@ -15,6 +15,7 @@ import random
 import re
 import signal
 import tempfile
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -42,11 +43,21 @@ def run_cli(argv: list[str], timeout_s: float = 30.0) -> Outcome:
     """`tactiled ARGV` in this process, stdin closed, stdout and stderr captured."""
 
     def _alarm(signum, frame):
-        raise Hung(f"tactiled {' '.join(argv)} still running after {timeout_s:g} s")
+        # What a later look needs: was this process computing (CPU ≈ wall: a slow path) or
+        # starved (CPU ≪ wall: the host, or another thread holding the GIL), and where was it.
+        cpu_s = time.process_time() - cpu0
+        threads = sorted(t.name for t in threading.enumerate())
+        said = out.getvalue().strip().splitlines()[-2:]
+        raise Hung(
+            f"tactiled {' '.join(argv)} still running after {timeout_s:g} s (process CPU "
+            f"{cpu_s:.1f} s, load average {os.getloadavg()[0]:.1f}, threads {threads}, last "
+            f"output {said})"
+        )
 
+    out, err = io.StringIO(), io.StringIO()
+    cpu0 = time.process_time()
     old = signal.signal(signal.SIGALRM, _alarm)
     signal.setitimer(signal.ITIMER_REAL, timeout_s)
-    out, err = io.StringIO(), io.StringIO()
     # Libraries in C (libpng, OpenCV) write to file descriptor 2 itself: catch that too.
     native = tempfile.TemporaryFile()  # noqa: SIM115 - closed below, after fd 2 is back
     saved_fd = os.dup(2)
