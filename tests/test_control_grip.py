@@ -321,19 +321,88 @@ def test_off_the_lift_runs_at_the_requested_speed_throughout():
     assert sample(rig, t + 400, 1.6, 0.5, 0.2) == 4.0 and not rig.of("grip")
 
 
-def test_a_load_the_grip_cannot_carry_within_the_limits_abandons_the_lift():
-    """At the wall-travel limit the grip cannot rise: a plateau there may be a slide that no
-    raise can stop — the lift is abandoned (`lift_done` not completed) and `grip_limit`
-    names the limit; the fingers keep holding, below every limit, the lift holds still."""
+def at_the_travel_limit_with_a_plateau() -> tuple[Rig, float, float]:
+    """A soft object held at the wall-travel limit, lifted until its load stays flat: the
+    plateau that no raise can probe. (rig, time ms of the last sample, lift mm there)."""
     limit_mm = ControlConfig().grip_wall_travel_max_mm
     rig, t = lifted_soft(fingers_mm=2.0 + limit_mm)
     assert [e["reason"] for e in rig.of("repush_stop")] == ["wall_travel"] * 2
     for k, load in enumerate((0.1, 0.2, 0.2, 0.2, 0.2), start=1):
         sample(rig, t + 100 * k, 0.2 * k, 0.2, load, 2.0 + limit_mm)
+    return rig, t + 500, 1.0
+
+
+def test_a_plateau_at_a_limit_is_probed_by_lowering_the_lift():
+    """At the wall-travel limit the grip cannot rise to tell a slide from a carried weight:
+    the lift comes down REVERSE_MM at REVERSE_SPEED_MM_S (`grip_probe` stage `lower`, naming
+    the limit), and holds still at the bottom — judged from the highest point it reached."""
+    rig, t, top = at_the_travel_limit_with_a_plateau()
+    fingers = 2.0 + ControlConfig().grip_wall_travel_max_mm
+    (probe,) = rig.of("grip_probe")
+    assert probe["stage"] == "lower" and probe["limit"] == "wall_travel"
+    assert probe["load_n"] == pytest.approx(0.4)
+    assert not rig.of("grip_limit") and not rig.of("lift_done")
+    top += 0.05  # the lift ran on for a cycle: the probe goes down from there
+    assert lift_speed(rig, t + 10, top, fingers) == -gr.REVERSE_SPEED_MM_S
+    assert lift_speed(rig, t + 20, top - gr.REVERSE_MM + 0.01, fingers) < 0
+    assert lift_speed(rig, t + 30, top - gr.REVERSE_MM, fingers) == 0.0  # at the bottom
+    assert lift_speed(rig, t + 40, top - gr.REVERSE_MM - 0.02, fingers) == 0.0  # stays
+
+
+def probe_to_the_verdict(rig: Rig, t: float, top: float, load_n: float) -> None:
+    fingers = 2.0 + ControlConfig().grip_wall_travel_max_mm
+    bottom = top - gr.REVERSE_MM
+    lift_speed(rig, t + 30, bottom, fingers)
+    sample(rig, t + 100, bottom, 0.2, load_n, fingers)  # the first sample at the bottom
+    assert len(rig.of("grip_probe")) == 1  # not yet judged: it settles first
+    sample(rig, t + 100 + gr.REVERSE_SETTLE_S * 1000, bottom, 0.2, load_n, fingers)
+
+
+def test_a_plateau_whose_load_unwinds_when_lowered_was_a_slide_and_the_lift_is_abandoned():
+    """Lowered, the load falls from 0.2 to 0.05 N a fingertip: the elements unwound — the
+    object rests on the table and the contact slid. No raise can stop that at the limit: the
+    lift is abandoned (`lift_done` not completed) and `grip_limit` names the limit; the
+    fingers keep holding below every limit and the lift holds still."""
+    rig, t, top = at_the_travel_limit_with_a_plateau()
+    probe_to_the_verdict(rig, t, top, 0.05)
+    verdict = rig.of("grip_probe")[-1]
+    assert verdict["stage"] == "sliding" and verdict["limit"] == "wall_travel"
+    assert verdict["unwound"] == pytest.approx((0.4 - 0.1) / 0.4, abs=1e-3)
     (limit,) = rig.of("grip_limit")
     assert limit["limit"] == "wall_travel" and limit["slip"] is True
     (done,) = rig.of("lift_done")
     assert done["completed"] is False and "wall_travel" in done["reason"]
     assert rig.c.phase("left") == rig.c.phase("right") == "hold"
-    assert rig.cycle(t + 610)["lift"].kind is CommandKind.HOLD
+    assert rig.cycle(t + 400)["lift"].kind is CommandKind.HOLD
     assert not rig.of("estop")
+
+
+def test_a_plateau_whose_load_stays_when_lowered_is_carried_and_the_lift_goes_on():
+    """Lowered, the load stays at 0.2 N a fingertip: the object came down with the fingers —
+    carried, at the grip the limit allows. The load phase ends there and the lift goes on at
+    the requested speed; the stop force never rose past what the fingers could push to."""
+    rig, t, top = at_the_travel_limit_with_a_plateau()
+    probe_to_the_verdict(rig, t, top, 0.2)
+    verdict = rig.of("grip_probe")[-1]
+    assert verdict["stage"] == "carried" and verdict["unwound"] == pytest.approx(0.0, abs=1e-6)
+    assert not rig.of("grip_limit") and not rig.of("lift_done")
+    fingers = 2.0 + ControlConfig().grip_wall_travel_max_mm
+    assert lift_speed(rig, t + 300, top - gr.REVERSE_MM, fingers) == 4.0
+    assert rig.c.phase("left") == rig.c.phase("right") == "hold"
+
+def test_held_up_at_a_limit_a_short_margin_is_reported_once_and_raises_nothing():
+    """Carried at the wall-travel limit and lifted: a load that leaves the margin short asks
+    for more grip than any finger can push to. It is reported once (`grip_ceiling`, naming
+    the limit) and the stop force stays — no `grip` events without effect."""
+    rig, t, top = at_the_travel_limit_with_a_plateau()
+    probe_to_the_verdict(rig, t, top, 0.2)
+    fingers = 2.0 + ControlConfig().grip_wall_travel_max_mm
+    lift_speed(rig, t + 300, 8.0, fingers)  # the lift has gone its 8 mm
+    assert rig.of("lift_done")[-1]["completed"] is True
+    stop = rig.c.status()["grip"]["stop_n"]
+    before = len(rig.of("grip"))  # the load phase's blocked raise at the plateau
+    for k in range(1, 8):
+        sample(rig, t + 300 + 100 * k, 8.0, 0.2, 0.2 + 0.02 * k, fingers)
+    (ceiling,) = rig.of("grip_ceiling")
+    assert ceiling["limit"] == "wall_travel" and ceiling["slip"] is False
+    assert len(rig.of("grip")) == before and rig.c.status()["grip"]["stop_n"] == stop

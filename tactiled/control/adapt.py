@@ -5,6 +5,7 @@ A function of the grasp state (tactiled.control.state); the adapter itself stays
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from tactiled.control import grip as gr
@@ -48,6 +49,7 @@ def at_sample(
         len(s._f),
         settled=not s._raising(),
         lift_mm=s._lift_moved_mm(),
+        blocked=grip.held and all(_limit(s, g, cls) is not None for g in s._f.values()),
     )
     if change is not None:
         s._emit(
@@ -74,6 +76,13 @@ def at_sample(
             elif g.phase == tr.HOLD and grip.above_stop(g.name):
                 s._go(g, "grip_lower", tr.EASE, t_ns)
                 s._update(g, urgent)
+    rv = grip.judged
+    if rv is not None:
+        grip.judged = None
+        verdict = "carried" if rv.carried else "sliding"
+        values = {"stage": verdict, "limit": rv.limit, "kept": round(rv.kept or 0.0, 4)}
+        values["unwound"] = round(rv.unwound or 0.0, 4)
+        s._emit("grip_probe", t_ns, f.name, {**values, "stop_n": grip.hold_n})
     short, slip = grip.short(f.name)
     if short and grip.held and not s._raising():
         _at_limit(s, f, t_ns, cls, slip)
@@ -84,7 +93,7 @@ def _at_limit(s: GraspState, f: Finger, t_ns: int, cls: str | None, slipped: boo
     there abandons the lift (`grip_limit`: the object cannot be held within the limits);
     a short margin alone lets the lift go on at the margin it has (`grip_ceiling`)."""
     g = s._grip
-    limits = {h.name: g.limit(h.name, cls, s._position_mm, h.fn_n) for h in s._f.values()}
+    limits = {h.name: _limit(s, h, cls) for h in s._f.values()}
     why = next((w for w in limits.values() if w is not None), None)
     if why is None and g.at_squeeze_max():
         why = "squeeze"
@@ -92,6 +101,14 @@ def _at_limit(s: GraspState, f: Finger, t_ns: int, cls: str | None, slipped: boo
         return
     values = {"limit": why, "stop_n": g.hold_n, "stiffness": cls, "slip": slipped}
     values["margin"] = g.margins.get(f.name)
+    if slipped and g.reverse is None and g.start_reverse(why, s._lift_moved_mm()):
+        # a plateau no raise can probe: the reverse probe tells a carried weight from a slide
+        load_n = sum(math.hypot(*v) for v in g.reverse.loads.values())
+        probe = {"stage": "lower", "limit": why, "mm": gr.REVERSE_MM, "load_n": round(load_n, 4)}
+        s._emit("grip_probe", t_ns, f.name, {**probe, "stop_n": g.hold_n})
+        return
+    if slipped and g.reverse is not None and g.reverse.kept is None:
+        return  # the reverse probe is under way
     if slipped:
         if not g.limit_reported:
             g.limit_reported = True
@@ -103,6 +120,11 @@ def _at_limit(s: GraspState, f: Finger, t_ns: int, cls: str | None, slipped: boo
     if not g.ceiling_reported:
         g.ceiling_reported = True
         s._emit("grip_ceiling", t_ns, f.name, values)
+
+
+def _limit(s: GraspState, f: Finger, cls: str | None) -> str | None:
+    """The squeeze limit that keeps `f` from pressing harder, or None."""
+    return s._grip.limit(f.name, cls, s._position_mm, f.fn_n)
 
 
 def status(s: GraspState) -> dict[str, Any]:

@@ -86,6 +86,29 @@ The shear centroid is no slip cue while the weight comes on: it follows the stuc
 elements' deflection."""
 WALL_FIT_MM = 0.5
 WALL_FIT_N = 0.03
+REVERSE_MM = 0.15
+"""Reverse probe: at a load-phase plateau that no raise can probe (a limit blocks it) the
+lift comes back down this far. A carried object comes down with the fingers and its load
+stays; a sliding contact's elements (the object rests on the table) unwind their shear by
+the element shear stiffness × this (0.7 N/mm × 0.15 mm ≈ 0.1 N an element, about as much
+as the largest slide shear μ_k · fn of an element at the squeeze limit), so its load falls
+or reverses. Less than the PROBE_MM a carried object rose over its plateau, so it stays off
+the table."""
+REVERSE_SPEED_MM_S = 1.0
+"""Reverse probe: the lift's speed down. The lift axis stops a few finger cycles after its
+command (twin: ≈ 50 ms), so the bottom overshoots by about this × 0.05 s; the probe goes
+down from the highest point the lift reached (it runs on for those cycles when the probe
+starts)."""
+REVERSE_SETTLE_S = 0.1
+"""Reverse probe: the lift holds still this long at the bottom before the load is judged
+(a sensor sample or two: the readings of the lowered fingers)."""
+REVERSE_UNWOUND = 0.1
+"""Reverse probe: carried when the load along its direction at the plateau fell by less
+than this × Σ fn (over the fingertips). A slide's unwinds by about twice its kinetic shear,
+2 μ_k Σ fn ≥ 0.4 Σ fn at the least μ the twin draws (or by the elements' shear stiffness
+× REVERSE_MM, more still); a carried one's stays within the shear noise. Judged on the
+fall, not on the share kept: a tare left by the grip's crosstalk would keep a share of any
+load."""
 RAISE_S = 0.3
 """A raise's re-push aims to reach the new stop force in about this long at the wall
 stiffness measured since contact (within the class velocity × 1 … repush_speedup_max)."""
@@ -140,6 +163,24 @@ class Change:
     friction: float
 
 
+@dataclass
+class Reverse:
+    """A reverse probe under way (the load phase at a limit) or just judged."""
+
+    limit: str  # the limit that blocked the raise
+    from_mm: float  # the lift's travel where it started (the highest since: it runs on)
+    loads: dict[str, tuple[float, float]]  # per finger: the load vector at the plateau
+    down: bool = False  # the lift reached from_mm − REVERSE_MM
+    down_ns: int | None = None  # the first sample at the bottom
+    grip_n: float = 0.0  # Σ fn over the fingertips at the plateau
+    kept: float | None = None  # the judged share of the load kept (None: not yet judged)
+    unwound: float | None = None  # the load's fall along its direction ÷ Σ fn
+
+    @property
+    def carried(self) -> bool:
+        return self.unwound is not None and self.unwound < REVERSE_UNWOUND
+
+
 class GripAdapter:
     """The adapted stop force of one grasp, its limits, the lift's load phase and the
     friction learned from the contact's slips."""
@@ -176,6 +217,8 @@ class GripAdapter:
         self._retare: dict[str, tuple[float, float]] = {}  # per finger: load at the change
         self.margins: dict[str, float] = {}
         self.raising: set[str] = set()  # fingers re-pushing to a raised stop (controller's)
+        self.reverse: Reverse | None = None  # the load phase's reverse probe (one a lift)
+        self.judged: Reverse | None = None  # a reverse probe judged, for the controller
 
     @property
     def enabled(self) -> bool:
@@ -216,6 +259,8 @@ class GripAdapter:
         self._load_vec = {}
         self._retare = {}
         self.margins = {}
+        self.reverse = None
+        self.judged = None
 
     def reset(self) -> None:
         self.new_grasp()
@@ -328,10 +373,18 @@ class GripAdapter:
         self, cls: str | None, speed_mm_s: float, moved_mm: float, repushing: bool
     ) -> float:
         """The lift's speed now (0: hold still) for a lift requested at `speed_mm_s` that
-        has moved `moved_mm`: slow through the load phase, still while the grip catches up."""
-        del moved_mm  # the load phase ends on what the contact shows, not on a distance
+        has moved `moved_mm`: slow through the load phase, still while the grip catches up,
+        down and still again for a reverse probe (its bottom is taken from `moved_mm`, at
+        the finger cycle, so it does not overshoot by a sensor interval's travel)."""
         if not (self.adapted(cls) and self.lifting):
             return speed_mm_s
+        rv = self.reverse
+        if rv is not None and rv.kept is None:
+            rv.from_mm = max(rv.from_mm, moved_mm) if not rv.down else rv.from_mm
+            if not rv.down and moved_mm > rv.from_mm - REVERSE_MM:
+                return -REVERSE_SPEED_MM_S
+            rv.down = True
+            return 0.0
         if repushing or any(self._short.values()):
             return 0.0
         if not self.loaded:
@@ -341,6 +394,17 @@ class GripAdapter:
     def release_short(self) -> None:
         """At a limit with no slip: the lift goes on at the margin it has (reported)."""
         self._short = {}
+
+    def start_reverse(self, limit: str, lift_mm: float | None) -> bool:
+        """A load-phase plateau at a limit (`limit` blocked the raise that would probe it):
+        lower the lift by REVERSE_MM and judge the load there (`_reversing`). False when
+        the probe cannot run (no lift position, the load phase is over, or this lift's
+        probe already ran: a second plateau at the limit is not probed again)."""
+        if lift_mm is None or self.loaded or not self.lifting or self.reverse is not None:
+            return False
+        grip_n = sum(v[1] for v in self._loads.values())
+        self.reverse = Reverse(limit, lift_mm, dict(self._load_vec), grip_n=grip_n)
+        return True
 
     def short(self, finger: str) -> tuple[bool, bool]:
         """(margin short or slipped, slipped) at the finger's last sample."""
@@ -366,6 +430,7 @@ class GripAdapter:
         settled: bool = True,
         gross: bool | None = None,
         lift_mm: float | None = None,
+        blocked: bool = False,
     ) -> Change | None:
         """One sensor sample of a finger in contact. A raise (load phase, margin fell, or
         slip) or a lowering (every finger calm for grip_relax_s) of the stop force, or None.
@@ -373,7 +438,8 @@ class GripAdapter:
         is judged once its re-push has landed). `gross`: the slip was large enough (twice
         dr_mm) to measure μ; one just above dr_mm is as much the stuck elements taking up
         load, and only raises (default: `slipped`). `lift_mm`: how far a lift moving up has
-        gone (None: no lift under way)."""
+        gone (None: no lift under way). `blocked`: every finger is at a squeeze limit — held
+        up, a short margin then raises nothing (no finger could push to it)."""
         if not self.adapted(cls):
             return None
         sx, sy, grip_n = cone_shear(fn_n, ft_n)
@@ -393,7 +459,9 @@ class GripAdapter:
             if self.loaded:
                 return None  # the load phase set the grip for this lift; kept to its end
             return self._load_phase(finger, t_ns, load_n, grip_n, lift_mm, settled)
-        return self._held_up(finger, t_ns, load_n, grip_n, slipped, fingers, settled, gross)
+        return self._held_up(
+            finger, t_ns, load_n, grip_n, slipped, fingers, settled, gross, blocked
+        )
 
     def _load_phase(
         self, finger: str, t_ns: int, load_n: float, grip_n: float, lift_mm: float, settled: bool
@@ -414,6 +482,9 @@ class GripAdapter:
         total_grip = sum(v[1] for v in self._loads.values())
         ratio = total_load / total_grip
         self.margins[finger] = 1.0 - ratio / self.friction
+        if self.reverse is not None:
+            self._reversing(t_ns, ratio)
+            return None
         self._slipped[finger] = False
         ref = self._ref
         if ref is None or total_load >= LOAD_RISE * ref[0] + LOAD_RISE_N:
@@ -451,6 +522,36 @@ class GripAdapter:
         self._grip_before = total_grip
         return self._change(new_n, "load", finger, t_ns, self.margins[finger])
 
+    def _reversing(self, t_ns: int, ratio: float) -> None:
+        """The reverse probe: once the lift has held still at its bottom for
+        REVERSE_SETTLE_S, the share of the plateau's load kept along its own direction,
+        over the fingertips. Carried: the load phase ends there, at the grip the limit
+        allows (μ taken as at a carried plateau); the lift goes on. Not: the controller
+        abandons the lift (`grip_limit`)."""
+        rv = self.reverse
+        assert rv is not None
+        if rv.kept is not None or not rv.down:
+            return
+        if rv.down_ns is None:
+            rv.down_ns = t_ns
+        if t_ns - rv.down_ns < REVERSE_SETTLE_S * 1e9:
+            return
+        size = sum(math.hypot(*v) for v in rv.loads.values())
+        along = 0.0
+        for name, (x0, y0) in rv.loads.items():
+            n0 = math.hypot(x0, y0)
+            x, y = self._load_vec.get(name, (0.0, 0.0))
+            along += (x * x0 + y * y0) / n0 if n0 > 0 else 0.0
+        rv.kept = along / size if size > 0 else 0.0
+        rv.unwound = (size - along) / rv.grip_n if rv.grip_n > 0 else math.inf
+        self.judged = rv
+        if rv.carried:
+            self.loaded = True
+            self._short = {}
+            mu = LOAD_RISE * ratio / (1.0 - self.cfg.grip_margin)
+            self.friction = min(MU_MAX, max(MU_MIN, mu))
+            self._peak_load_n = {f: v[0] for f, v in self._loads.items()}
+
     def _held_up(
         self,
         finger: str,
@@ -461,8 +562,10 @@ class GripAdapter:
         fingers: int,
         settled: bool,
         gross: bool | None,
+        blocked: bool,
     ) -> Change | None:
-        """The object held (up, or set down): the margin is kept and a slip raises."""
+        """The object held (up, or set down): the margin is kept and a slip raises (unless
+        every finger is at a limit: the controller reports it instead)."""
         cfg = self.cfg
         ratio = load_n / grip_n
         prev_ratio = self._ratio.get(finger)
@@ -488,7 +591,7 @@ class GripAdapter:
             self._calm_since_ns = {}
             if since is not None and t_ns - since < self._interval_ns:
                 return None  # at most one step per sensor interval
-            if not slipped and not settled:
+            if (not slipped and not settled) or blocked:
                 return None
             # the grip that restores the margin at this load and half as much again (a
             # rising load, a pour, would otherwise ask for a step at every sample)
