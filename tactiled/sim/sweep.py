@@ -155,10 +155,24 @@ def run_one(args: tuple[ObjectSpec, int, bool, bool]) -> dict[str, Any]:
         "max_grip_n": r["max_grip_n"],
         "time_to_hold_s": _time_to_hold_s(out.events),
         "grip_ceiling": any(e.type == "grip_ceiling" for e in out.events),
-        "grip_limit": next(
-            (e.values.get("limit") for e in out.events if e.type == "grip_limit"), None
-        ),
+        "grip_limit": _abandoned_for(out.events),
+        "grip_probe": [
+            f"{e.values['stage']}:{e.values['limit']}"
+            for e in out.events
+            if e.type == "grip_probe" and e.values.get("stage") != "lower"
+        ],
     }
+
+
+def _abandoned_for(events: list) -> str | None:
+    """The limit for which a lift was abandoned (`lift_done` reason `grip_limit: <limit>`),
+    or None. A `grip_limit` reported once the lift is done (a slip of a held-up object at a
+    limit) abandons nothing: the object stays up."""
+    for e in events:
+        reason = (e.values.get("reason") or "") if e.type == "lift_done" else ""
+        if reason.startswith("grip_limit: "):
+            return reason.removeprefix("grip_limit: ")
+    return None
 
 
 def _time_to_hold_s(events: list) -> float | None:
@@ -357,6 +371,8 @@ def comparison(on: list[dict], off: list[dict]) -> str:
         f"{_median([r['time_to_hold_s'] for r in on if _thin(r)])}",
         f"- grip at a squeeze limit and short of margin (`grip_ceiling` reported), on: "
         f"{sum(r['grip_ceiling'] for r in on)}",
+        "- reverse probes (a load-phase plateau at a squeeze limit, the lift lowered "
+        "0.15 mm: `grip_probe`), on: " + _probes(on),
         "- lift abandoned because the load needs more grip than the squeeze limits allow "
         "(`grip_limit` reported), on: "
         + _limits([r for r in on if r.get("grip_limit")])
@@ -386,6 +402,20 @@ def comparison(on: list[dict], off: list[dict]) -> str:
             )
         out.append("")
     return "\n".join(out)
+
+
+def _probes(rows: list[dict]) -> str:
+    verdicts = [(r, v.split(":")[0]) for r in rows for v in r.get("grip_probe", [])]
+    carried = [r for r, v in verdicts if v == "carried"]
+    sliding = [r for r, v in verdicts if v == "sliding"]
+    lifted = sum(r["outcome"] == "lifted" for r in carried)
+    dropped = sum(r["outcome"] == "dropped" for r in carried)
+    truth = sum(r["holdable"] for r in sliding)
+    return (
+        f"{len(verdicts)}; carried {len(carried)} (lifted {lifted}, dropped {dropped}), "
+        f"sliding {len(sliding)} (the lift abandoned: `grip_limit`; holdable by the twin's "
+        f"truth {truth})"
+    )
 
 
 def _limits(rows: list[dict]) -> str:
