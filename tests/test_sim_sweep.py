@@ -13,6 +13,10 @@ from tactiled.sim.sweep import expected_class, markdown, run_sweep
 
 pytestmark = pytest.mark.sweep
 
+HOLDABLE_LEFT = 11
+"""Holdable thin-wall objects not lifted with grip adaptation in the 200-object sweep
+(docs/sweep-results.md); 22 before the reverse probe."""
+
 
 @pytest.fixture(scope="module")
 def rows(request):
@@ -66,3 +70,19 @@ def test_no_wall_is_crushed_no_holdable_object_dropped_and_what_is_left_is_repor
     dropped = [r["seed"] for r in thin if r["holdable"] and r["outcome"] == "dropped"]
     silent = [r["seed"] for r in thin if r["outcome"] == "not lifted" and not r["grip_limit"]]
     assert not crushed and not dropped and not silent, (crushed, dropped, silent)
+
+
+def test_a_plateau_at_a_limit_is_probed_and_what_it_calls_carried_is_lifted_not_dropped(rows):
+    """The reverse probe (docs/state-machine.md item 14): every object it found carried was
+    lifted, none dropped; at most HOLDABLE_LEFT holdable thin-wall objects are left on the
+    table (docs/sweep-results.md: 11 of 40 — 10 very soft walls that need more deflection
+    than the wall-travel limit allows, 1 that needs more than the squeeze limit), each one
+    judged sliding by its probe, not given up untried."""
+    carried = [r for r in rows if any(v.startswith("carried") for v in r["grip_probe"])]
+    assert len(carried) >= 10
+    assert all(r["outcome"] == "lifted" for r in carried), [r["seed"] for r in carried]
+    left = [r for r in rows if r["holdable"] and r["object"]["crush_force_n"] is not None]
+    left = [r for r in left if r["outcome"] != "lifted"]
+    assert len(left) <= HOLDABLE_LEFT, [r["seed"] for r in left]
+    untried = [r["seed"] for r in left if not any("sliding" in v for v in r["grip_probe"])]
+    assert not untried

@@ -21,18 +21,23 @@ plateau of the tangential load (tared: the squeeze's own shear before the lift, 
 each raise has landed) the stop force rises by PROBE_RAISE while the lift holds still; the
 weight is carried once the load stays flat after a raise — a sliding contact's load follows
 the grip, a carried weight's does not (Johansson and Westling's load phase: grip first,
-then load). A raise a limit blocks means the object cannot be held within the limits: the
-lift is abandoned and `grip_limit` reports it with its reason (the object rests on the
-table, held below the limits; the operator releases it).
+then load). A plateau at which a limit blocks the raise is told apart the other way round,
+by the reverse probe: the lift comes back down REVERSE_MM — a carried object comes down with
+the fingers and its load stays; a sliding contact's object rests on the table, and its
+elements unwind their shear. Carried: the load phase ends at the grip the limit allows and
+the lift goes on. Sliding: the object cannot be held within the limits — the lift is
+abandoned and `grip_limit` reports it with its reason (the object rests on the table, held
+below the limits; the operator releases it).
 
 Held up after the lift (`_held_up`), every sensor sample of a finger in contact estimates
 how close that fingertip is to slipping — the friction-cone margin
 ``1 − load / (μ · Σ fn)`` — and the stop force is raised to the grip with HELD_RAISE × the
 margin at the load now (at least one `grip_step_n`) when the margin falls below
 `grip_margin` or the contact slips (a centroid change of 2 × dr_mm after a still sample, the
-controller decides); it is lowered one step at a time when every fingertip's load stayed
-below `grip_relax_load_ratio` of its peak since the last raise for `grip_relax_s` (the load
-went away), never below `grip_hold_start_n`. μ starts where the load phase left the grip,
+controller decides) — unless every finger is at a limit, where a raise would change nothing
+and the controller reports it once (`grip_ceiling`); it is lowered one step at a time when
+every fingertip's load stayed below `grip_relax_load_ratio` of its peak since the last raise
+for `grip_relax_s` (the load went away), never below `grip_hold_start_n`. μ starts where the load phase left the grip,
 rises to the largest ratio the contact carried without slipping and falls to the ratio of a
 slip.
 
