@@ -390,6 +390,7 @@ def test_a_plateau_whose_load_stays_when_lowered_is_carried_and_the_lift_goes_on
     assert lift_speed(rig, t + 300, top - gr.REVERSE_MM, fingers) == 4.0
     assert rig.c.phase("left") == rig.c.phase("right") == "hold"
 
+
 def test_held_up_at_a_limit_a_short_margin_is_reported_once_and_raises_nothing():
     """Carried at the wall-travel limit and lifted: a load that leaves the margin short asks
     for more grip than any finger can push to. It is reported once (`grip_ceiling`, naming
