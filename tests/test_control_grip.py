@@ -407,3 +407,18 @@ def test_held_up_at_a_limit_a_short_margin_is_reported_once_and_raises_nothing()
     (ceiling,) = rig.of("grip_ceiling")
     assert ceiling["limit"] == "wall_travel" and ceiling["slip"] is False
     assert len(rig.of("grip")) == before and rig.c.status()["grip"]["stop_n"] == stop
+
+
+def test_a_lift_asked_again_after_a_slide_is_probed_again():
+    """After the abandoned lift the operator asks again: the new lift's plateau at the limit
+    is probed anew (one probe per lift), not left waiting on the last one's verdict."""
+    rig, t, top = at_the_travel_limit_with_a_plateau()
+    probe_to_the_verdict(rig, t, top, 0.05)
+    assert rig.of("grip_limit")
+    fingers = 2.0 + ControlConfig().grip_wall_travel_max_mm
+    assert rig.op("lift", t + 300, 8.0, 4.0)
+    start = top - gr.REVERSE_MM
+    for k, load in enumerate((0.1, 0.2, 0.2, 0.2, 0.2), start=1):
+        sample(rig, t + 300 + 100 * k, start + 0.2 * k, 0.2, load, fingers)
+    stages = [e["stage"] for e in rig.of("grip_probe")]
+    assert stages == ["lower", "sliding", "lower"]

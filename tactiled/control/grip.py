@@ -371,8 +371,10 @@ class GripAdapter:
 
     # ---------------------------------------------------------------- the load phase
     def on_lift(self) -> None:
-        """A lift started: from now on the fingers carry the object's weight."""
+        """A lift started: from now on the fingers carry the object's weight (each lift
+        may run its own reverse probe)."""
         self.lifting = True
+        self.reverse = None
 
     def lift_speed_mm_s(
         self, cls: str | None, speed_mm_s: float, moved_mm: float, repushing: bool
