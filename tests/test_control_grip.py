@@ -18,6 +18,7 @@ import pytest
 from tactiled.config import ConfigError, ControlConfig, parse_config
 from tactiled.control import GraspController
 from tactiled.control import grip as gr
+from tactiled.control import probe as pr
 from tactiled.types import CommandKind, DriveState, ServoFeedback
 from tests.helpers import MS, X_MM, Rig, feed, held_and_lifted, touch_and_classify, vel
 
@@ -343,19 +344,19 @@ def test_a_plateau_at_a_limit_is_probed_by_lowering_the_lift():
     assert probe["load_n"] == pytest.approx(0.4)
     assert not rig.of("grip_limit") and not rig.of("lift_done")
     top += 0.05  # the lift ran on for a cycle: the probe goes down from there
-    assert lift_speed(rig, t + 10, top, fingers) == -gr.REVERSE_SPEED_MM_S
-    assert lift_speed(rig, t + 20, top - gr.REVERSE_MM + 0.01, fingers) < 0
-    assert lift_speed(rig, t + 30, top - gr.REVERSE_MM, fingers) == 0.0  # at the bottom
-    assert lift_speed(rig, t + 40, top - gr.REVERSE_MM - 0.02, fingers) == 0.0  # stays
+    assert lift_speed(rig, t + 10, top, fingers) == -pr.REVERSE_SPEED_MM_S
+    assert lift_speed(rig, t + 20, top - pr.REVERSE_MM + 0.01, fingers) < 0
+    assert lift_speed(rig, t + 30, top - pr.REVERSE_MM, fingers) == 0.0  # at the bottom
+    assert lift_speed(rig, t + 40, top - pr.REVERSE_MM - 0.02, fingers) == 0.0  # stays
 
 
 def probe_to_the_verdict(rig: Rig, t: float, top: float, load_n: float) -> None:
     fingers = 2.0 + ControlConfig().grip_wall_travel_max_mm
-    bottom = top - gr.REVERSE_MM
+    bottom = top - pr.REVERSE_MM
     lift_speed(rig, t + 30, bottom, fingers)
     sample(rig, t + 100, bottom, 0.2, load_n, fingers)  # the first sample at the bottom
     assert len(rig.of("grip_probe")) == 1  # not yet judged: it settles first
-    sample(rig, t + 100 + gr.REVERSE_SETTLE_S * 1000, bottom, 0.2, load_n, fingers)
+    sample(rig, t + 100 + pr.REVERSE_SETTLE_S * 1000, bottom, 0.2, load_n, fingers)
 
 
 def test_a_plateau_whose_load_unwinds_when_lowered_was_a_slide_and_the_lift_is_abandoned():
@@ -387,7 +388,7 @@ def test_a_plateau_whose_load_stays_when_lowered_is_carried_and_the_lift_goes_on
     assert verdict["stage"] == "carried" and verdict["unwound"] == pytest.approx(0.0, abs=1e-6)
     assert not rig.of("grip_limit") and not rig.of("lift_done")
     fingers = 2.0 + ControlConfig().grip_wall_travel_max_mm
-    assert lift_speed(rig, t + 300, top - gr.REVERSE_MM, fingers) == 4.0
+    assert lift_speed(rig, t + 300, top - pr.REVERSE_MM, fingers) == 4.0
     assert rig.c.phase("left") == rig.c.phase("right") == "hold"
 
 
@@ -417,7 +418,7 @@ def test_a_lift_asked_again_after_a_slide_is_probed_again():
     assert rig.of("grip_limit")
     fingers = 2.0 + ControlConfig().grip_wall_travel_max_mm
     assert rig.op("lift", t + 300, 8.0, 4.0)
-    start = top - gr.REVERSE_MM
+    start = top - pr.REVERSE_MM
     for k, load in enumerate((0.1, 0.2, 0.2, 0.2, 0.2), start=1):
         sample(rig, t + 300 + 100 * k, start + 0.2 * k, 0.2, load, fingers)
     stages = [e["stage"] for e in rig.of("grip_probe")]

@@ -10,6 +10,7 @@ from typing import Any
 
 from tactiled.control import grip as gr
 from tactiled.control import lift as lf
+from tactiled.control import probe as pr
 from tactiled.control import stiffness as st
 from tactiled.control import transitions as tr
 from tactiled.control.finger import GRIPPING, Finger
@@ -104,7 +105,7 @@ def _at_limit(s: GraspState, f: Finger, t_ns: int, cls: str | None, slipped: boo
     if slipped and g.reverse is None and g.start_reverse(why, s._lift_moved_mm()):
         # a plateau no raise can probe: the reverse probe tells a carried weight from a slide
         load_n = sum(math.hypot(*v) for v in g.reverse.loads.values())
-        probe = {"stage": "lower", "limit": why, "mm": gr.REVERSE_MM, "load_n": round(load_n, 4)}
+        probe = {"stage": "lower", "limit": why, "mm": pr.REVERSE_MM, "load_n": round(load_n, 4)}
         s._emit("grip_probe", t_ns, f.name, {**probe, "stop_n": g.hold_n})
         return
     if slipped and g.reverse is not None and g.reverse.kept is None:

@@ -64,6 +64,7 @@ import numpy as np
 
 from tactiled.config import ControlConfig
 from tactiled.control import stiffness as st
+from tactiled.control.probe import Reverse
 
 MU_MIN = 0.2
 """No rubber fingertip grips with less: a ratio seen at a slip below it is the slip's
@@ -91,29 +92,6 @@ The shear centroid is no slip cue while the weight comes on: it follows the stuc
 elements' deflection."""
 WALL_FIT_MM = 0.5
 WALL_FIT_N = 0.03
-REVERSE_MM = 0.15
-"""Reverse probe: at a load-phase plateau that no raise can probe (a limit blocks it) the
-lift comes back down this far. A carried object comes down with the fingers and its load
-stays; a sliding contact's elements (the object rests on the table) unwind their shear by
-the element shear stiffness × this (0.7 N/mm × 0.15 mm ≈ 0.1 N an element, about as much
-as the largest slide shear μ_k · fn of an element at the squeeze limit), so its load falls
-or reverses. Less than the PROBE_MM a carried object rose over its plateau, so it stays off
-the table."""
-REVERSE_SPEED_MM_S = 1.0
-"""Reverse probe: the lift's speed down. The lift axis stops a few finger cycles after its
-command (twin: ≈ 50 ms), so the bottom overshoots by about this × 0.05 s; the probe goes
-down from the highest point the lift reached (it runs on for those cycles when the probe
-starts)."""
-REVERSE_SETTLE_S = 0.1
-"""Reverse probe: the lift holds still this long at the bottom before the load is judged
-(a sensor sample or two: the readings of the lowered fingers)."""
-REVERSE_UNWOUND = 0.1
-"""Reverse probe: carried when the load along its direction at the plateau fell by less
-than this × Σ fn (over the fingertips). A slide's unwinds by about twice its kinetic shear,
-2 μ_k Σ fn ≥ 0.4 Σ fn at the least μ the twin draws (or by the elements' shear stiffness
-× REVERSE_MM, more still); a carried one's stays within the shear noise. Judged on the
-fall, not on the share kept: a tare left by the grip's crosstalk would keep a share of any
-load."""
 RAISE_S = 0.3
 """A raise's re-push aims to reach the new stop force in about this long at the wall
 stiffness measured since contact (within the class velocity × 1 … repush_speedup_max)."""
@@ -166,24 +144,6 @@ class Change:
     finger: str
     margin: float
     friction: float
-
-
-@dataclass
-class Reverse:
-    """A reverse probe under way (the load phase at a limit) or just judged."""
-
-    limit: str  # the limit that blocked the raise
-    from_mm: float  # the lift's travel where it started (the highest since: it runs on)
-    loads: dict[str, tuple[float, float]]  # per finger: the load vector at the plateau
-    down: bool = False  # the lift reached from_mm − REVERSE_MM
-    down_ns: int | None = None  # the first sample at the bottom
-    grip_n: float = 0.0  # Σ fn over the fingertips at the plateau
-    kept: float | None = None  # the judged share of the load kept (None: not yet judged)
-    unwound: float | None = None  # the load's fall along its direction ÷ Σ fn
-
-    @property
-    def carried(self) -> bool:
-        return self.unwound is not None and self.unwound < REVERSE_UNWOUND
 
 
 class GripAdapter:
@@ -385,13 +345,8 @@ class GripAdapter:
         the finger cycle, so it does not overshoot by a sensor interval's travel)."""
         if not (self.adapted(cls) and self.lifting):
             return speed_mm_s
-        rv = self.reverse
-        if rv is not None and rv.kept is None:
-            rv.from_mm = max(rv.from_mm, moved_mm) if not rv.down else rv.from_mm
-            if not rv.down and moved_mm > rv.from_mm - REVERSE_MM:
-                return -REVERSE_SPEED_MM_S
-            rv.down = True
-            return 0.0
+        if self.reverse is not None and self.reverse.kept is None:
+            return self.reverse.lift_speed_mm_s(moved_mm)
         if repushing or any(self._short.values()):
             return 0.0
         if not self.loaded:
@@ -404,7 +359,7 @@ class GripAdapter:
 
     def start_reverse(self, limit: str, lift_mm: float | None) -> bool:
         """A load-phase plateau at a limit (`limit` blocked the raise that would probe it):
-        lower the lift by REVERSE_MM and judge the load there (`_reversing`). False when
+        lower the lift by REVERSE_MM and judge the load there (`_reversing`, probe.py). False when
         the probe cannot run (no lift position, the load phase is over, or this lift's
         probe already ran: a second plateau at the limit is not probed again)."""
         if lift_mm is None or self.loaded or not self.lifting or self.reverse is not None:
@@ -537,20 +492,8 @@ class GripAdapter:
         abandons the lift (`grip_limit`)."""
         rv = self.reverse
         assert rv is not None
-        if rv.kept is not None or not rv.down:
+        if not rv.judge(t_ns, self._load_vec):
             return
-        if rv.down_ns is None:
-            rv.down_ns = t_ns
-        if t_ns - rv.down_ns < REVERSE_SETTLE_S * 1e9:
-            return
-        size = sum(math.hypot(*v) for v in rv.loads.values())
-        along = 0.0
-        for name, (x0, y0) in rv.loads.items():
-            n0 = math.hypot(x0, y0)
-            x, y = self._load_vec.get(name, (0.0, 0.0))
-            along += (x * x0 + y * y0) / n0 if n0 > 0 else 0.0
-        rv.kept = along / size if size > 0 else 0.0
-        rv.unwound = (size - along) / rv.grip_n if rv.grip_n > 0 else math.inf
         self.judged = rv
         if rv.carried:
             self.loaded = True

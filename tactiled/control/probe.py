@@ -1,0 +1,91 @@
+"""The reverse probe of grip adaptation's load phase (tactiled.control.grip).
+
+At a plateau of the tangential load in the lift's load phase, a raise of the grip tells a
+sliding contact (its load follows the grip) from a carried weight (its load does not). Where
+a squeeze limit blocks that raise, the probe goes the other way: the lift comes back down
+REVERSE_MM. A carried object comes down with the fingers and its load stays; a sliding
+contact's object rests on the table, and its elements unwind their shear — the load falls,
+or reverses. Pure: positions and times come in, the verdict goes out; GripAdapter acts on it.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from tactiled.types import NS_PER_S
+
+REVERSE_MM = 0.15
+"""Reverse probe: at a load-phase plateau that no raise can probe (a limit blocks it) the
+lift comes back down this far. A carried object comes down with the fingers and its load
+stays; a sliding contact's elements (the object rests on the table) unwind their shear by
+the element shear stiffness × this (the twin's 0.7 N/mm × 0.15 mm ≈ 0.1 N an element,
+about the largest slide shear μ_k · fn of an element at the squeeze limit), so its load
+falls or reverses. Less than grip.PROBE_MM, the lift a carried object rose over its
+plateau: it stays off the table."""
+REVERSE_SPEED_MM_S = 1.0
+"""Reverse probe: the lift's speed down. The lift axis stops a few finger cycles after its
+command (twin: ≈ 50 ms), so the bottom overshoots by about this × 0.05 s; the probe goes
+down from the highest point the lift reached (it runs on for those cycles when the probe
+starts)."""
+REVERSE_SETTLE_S = 0.1
+"""Reverse probe: the lift holds still this long at the bottom before the load is judged
+(a sensor sample or two: the readings of the lowered fingers)."""
+REVERSE_UNWOUND = 0.1
+"""Reverse probe: carried when the load along its direction at the plateau fell by less
+than this × Σ fn (over the fingertips). A slide's unwinds by about twice its kinetic shear,
+2 μ_k Σ fn ≥ 0.4 Σ fn at the least μ the twin draws (or by the elements' shear stiffness
+× REVERSE_MM, more still); a carried one's stays within the shear noise. Judged on the
+fall, not on the share kept: a tare left by the grip's crosstalk would keep a share of any
+load."""
+
+
+@dataclass
+class Reverse:
+    """A reverse probe under way (the load phase at a limit) or just judged."""
+
+    limit: str  # the limit that blocked the raise
+    from_mm: float  # the lift's travel where it started (the highest since: it runs on)
+    loads: dict[str, tuple[float, float]]  # per finger: the load vector at the plateau
+    down: bool = False  # the lift reached from_mm − REVERSE_MM
+    down_ns: int | None = None  # the first sample at the bottom
+    grip_n: float = 0.0  # Σ fn over the fingertips at the plateau
+    kept: float | None = None  # the judged share of the load kept (None: not yet judged)
+    unwound: float | None = None  # the load's fall along its direction ÷ Σ fn
+
+    @property
+    def carried(self) -> bool:
+        return self.unwound is not None and self.unwound < REVERSE_UNWOUND
+
+    def lift_speed_mm_s(self, moved_mm: float) -> float:
+        """The lift's velocity while the probe runs, at a finger cycle of a lift that has
+        moved `moved_mm`: down to REVERSE_MM below the highest point it reached (taken at
+        the cycle, so the bottom does not overshoot by a sensor interval's travel), then
+        still."""
+        if not self.down:
+            self.from_mm = max(self.from_mm, moved_mm)
+            if moved_mm > self.from_mm - REVERSE_MM:
+                return -REVERSE_SPEED_MM_S
+            self.down = True
+        return 0.0
+
+    def judge(self, t_ns: int, loads: dict[str, tuple[float, float]]) -> bool:
+        """At a sensor sample with the fingertips' load vectors `loads` now: once the lift
+        has held still at the bottom for REVERSE_SETTLE_S, the share of the plateau's load
+        kept along its own direction and its fall ÷ Σ fn, over the fingertips. True when
+        judged now."""
+        if self.kept is not None or not self.down:
+            return False
+        if self.down_ns is None:
+            self.down_ns = t_ns
+        if t_ns - self.down_ns < REVERSE_SETTLE_S * NS_PER_S:
+            return False
+        size = sum(math.hypot(*v) for v in self.loads.values())
+        along = 0.0
+        for name, (x0, y0) in self.loads.items():
+            n0 = math.hypot(x0, y0)
+            x, y = loads.get(name, (0.0, 0.0))
+            along += (x * x0 + y * y0) / n0 if n0 > 0 else 0.0
+        self.kept = along / size if size > 0 else 0.0
+        self.unwound = (size - along) / self.grip_n if self.grip_n > 0 else math.inf
+        return True
