@@ -21,18 +21,23 @@ plateau of the tangential load (tared: the squeeze's own shear before the lift, 
 each raise has landed) the stop force rises by PROBE_RAISE while the lift holds still; the
 weight is carried once the load stays flat after a raise — a sliding contact's load follows
 the grip, a carried weight's does not (Johansson and Westling's load phase: grip first,
-then load). A raise a limit blocks means the object cannot be held within the limits: the
-lift is abandoned and `grip_limit` reports it with its reason (the object rests on the
-table, held below the limits; the operator releases it).
+then load). A plateau at which a limit blocks the raise is told apart the other way round,
+by the reverse probe: the lift comes back down REVERSE_MM — a carried object comes down with
+the fingers and its load stays; a sliding contact's object rests on the table, and its
+elements unwind their shear. Carried: the load phase ends at the grip the limit allows and
+the lift goes on. Sliding: the object cannot be held within the limits — the lift is
+abandoned and `grip_limit` reports it with its reason (the object rests on the table, held
+below the limits; the operator releases it).
 
 Held up after the lift (`_held_up`), every sensor sample of a finger in contact estimates
 how close that fingertip is to slipping — the friction-cone margin
 ``1 − load / (μ · Σ fn)`` — and the stop force is raised to the grip with HELD_RAISE × the
 margin at the load now (at least one `grip_step_n`) when the margin falls below
 `grip_margin` or the contact slips (a centroid change of 2 × dr_mm after a still sample, the
-controller decides); it is lowered one step at a time when every fingertip's load stayed
-below `grip_relax_load_ratio` of its peak since the last raise for `grip_relax_s` (the load
-went away), never below `grip_hold_start_n`. μ starts where the load phase left the grip,
+controller decides) — unless every finger is at a limit, where a raise would change nothing
+and the controller reports it once (`grip_ceiling`); it is lowered one step at a time when
+every fingertip's load stayed below `grip_relax_load_ratio` of its peak since the last raise
+for `grip_relax_s` (the load went away), never below `grip_hold_start_n`. μ starts where the load phase left the grip,
 rises to the largest ratio the contact carried without slipping and falls to the ratio of a
 slip.
 
@@ -59,6 +64,7 @@ import numpy as np
 
 from tactiled.config import ControlConfig
 from tactiled.control import stiffness as st
+from tactiled.control.probe import Reverse
 
 MU_MIN = 0.2
 """No rubber fingertip grips with less: a ratio seen at a slip below it is the slip's
@@ -176,6 +182,8 @@ class GripAdapter:
         self._retare: dict[str, tuple[float, float]] = {}  # per finger: load at the change
         self.margins: dict[str, float] = {}
         self.raising: set[str] = set()  # fingers re-pushing to a raised stop (controller's)
+        self.reverse: Reverse | None = None  # the load phase's reverse probe (one a lift)
+        self.judged: Reverse | None = None  # a reverse probe judged, for the controller
 
     @property
     def enabled(self) -> bool:
@@ -216,6 +224,8 @@ class GripAdapter:
         self._load_vec = {}
         self._retare = {}
         self.margins = {}
+        self.reverse = None
+        self.judged = None
 
     def reset(self) -> None:
         self.new_grasp()
@@ -321,17 +331,22 @@ class GripAdapter:
 
     # ---------------------------------------------------------------- the load phase
     def on_lift(self) -> None:
-        """A lift started: from now on the fingers carry the object's weight."""
+        """A lift started: from now on the fingers carry the object's weight (each lift
+        may run its own reverse probe)."""
         self.lifting = True
+        self.reverse = None
 
     def lift_speed_mm_s(
         self, cls: str | None, speed_mm_s: float, moved_mm: float, repushing: bool
     ) -> float:
         """The lift's speed now (0: hold still) for a lift requested at `speed_mm_s` that
-        has moved `moved_mm`: slow through the load phase, still while the grip catches up."""
-        del moved_mm  # the load phase ends on what the contact shows, not on a distance
+        has moved `moved_mm`: slow through the load phase, still while the grip catches up,
+        down and still again for a reverse probe (its bottom is taken from `moved_mm`, at
+        the finger cycle, so it does not overshoot by a sensor interval's travel)."""
         if not (self.adapted(cls) and self.lifting):
             return speed_mm_s
+        if self.reverse is not None and self.reverse.kept is None:
+            return self.reverse.lift_speed_mm_s(moved_mm)
         if repushing or any(self._short.values()):
             return 0.0
         if not self.loaded:
@@ -341,6 +356,17 @@ class GripAdapter:
     def release_short(self) -> None:
         """At a limit with no slip: the lift goes on at the margin it has (reported)."""
         self._short = {}
+
+    def start_reverse(self, limit: str, lift_mm: float | None) -> bool:
+        """A load-phase plateau at a limit (`limit` blocked the raise that would probe it):
+        lower the lift by REVERSE_MM and judge the load there (`_reversing`, probe.py). False when
+        the probe cannot run (no lift position, the load phase is over, or this lift's
+        probe already ran: a second plateau at the limit is not probed again)."""
+        if lift_mm is None or self.loaded or not self.lifting or self.reverse is not None:
+            return False
+        grip_n = sum(v[1] for v in self._loads.values())
+        self.reverse = Reverse(limit, lift_mm, dict(self._load_vec), grip_n=grip_n)
+        return True
 
     def short(self, finger: str) -> tuple[bool, bool]:
         """(margin short or slipped, slipped) at the finger's last sample."""
@@ -366,6 +392,7 @@ class GripAdapter:
         settled: bool = True,
         gross: bool | None = None,
         lift_mm: float | None = None,
+        blocked: bool = False,
     ) -> Change | None:
         """One sensor sample of a finger in contact. A raise (load phase, margin fell, or
         slip) or a lowering (every finger calm for grip_relax_s) of the stop force, or None.
@@ -373,7 +400,8 @@ class GripAdapter:
         is judged once its re-push has landed). `gross`: the slip was large enough (twice
         dr_mm) to measure μ; one just above dr_mm is as much the stuck elements taking up
         load, and only raises (default: `slipped`). `lift_mm`: how far a lift moving up has
-        gone (None: no lift under way)."""
+        gone (None: no lift under way). `blocked`: every finger is at a squeeze limit — held
+        up, a short margin then raises nothing (no finger could push to it)."""
         if not self.adapted(cls):
             return None
         sx, sy, grip_n = cone_shear(fn_n, ft_n)
@@ -393,7 +421,9 @@ class GripAdapter:
             if self.loaded:
                 return None  # the load phase set the grip for this lift; kept to its end
             return self._load_phase(finger, t_ns, load_n, grip_n, lift_mm, settled)
-        return self._held_up(finger, t_ns, load_n, grip_n, slipped, fingers, settled, gross)
+        return self._held_up(
+            finger, t_ns, load_n, grip_n, slipped, fingers, settled, gross, blocked
+        )
 
     def _load_phase(
         self, finger: str, t_ns: int, load_n: float, grip_n: float, lift_mm: float, settled: bool
@@ -414,6 +444,9 @@ class GripAdapter:
         total_grip = sum(v[1] for v in self._loads.values())
         ratio = total_load / total_grip
         self.margins[finger] = 1.0 - ratio / self.friction
+        if self.reverse is not None:
+            self._reversing(t_ns, ratio)
+            return None
         self._slipped[finger] = False
         ref = self._ref
         if ref is None or total_load >= LOAD_RISE * ref[0] + LOAD_RISE_N:
@@ -451,6 +484,24 @@ class GripAdapter:
         self._grip_before = total_grip
         return self._change(new_n, "load", finger, t_ns, self.margins[finger])
 
+    def _reversing(self, t_ns: int, ratio: float) -> None:
+        """The reverse probe: once the lift has held still at its bottom for
+        REVERSE_SETTLE_S, the share of the plateau's load kept along its own direction,
+        over the fingertips. Carried: the load phase ends there, at the grip the limit
+        allows (μ taken as at a carried plateau); the lift goes on. Not: the controller
+        abandons the lift (`grip_limit`)."""
+        rv = self.reverse
+        assert rv is not None
+        if not rv.judge(t_ns, self._load_vec):
+            return
+        self.judged = rv
+        if rv.carried:
+            self.loaded = True
+            self._short = {}
+            mu = LOAD_RISE * ratio / (1.0 - self.cfg.grip_margin)
+            self.friction = min(MU_MAX, max(MU_MIN, mu))
+            self._peak_load_n = {f: v[0] for f, v in self._loads.items()}
+
     def _held_up(
         self,
         finger: str,
@@ -461,8 +512,10 @@ class GripAdapter:
         fingers: int,
         settled: bool,
         gross: bool | None,
+        blocked: bool,
     ) -> Change | None:
-        """The object held (up, or set down): the margin is kept and a slip raises."""
+        """The object held (up, or set down): the margin is kept and a slip raises (unless
+        every finger is at a limit: the controller reports it instead)."""
         cfg = self.cfg
         ratio = load_n / grip_n
         prev_ratio = self._ratio.get(finger)
@@ -488,7 +541,7 @@ class GripAdapter:
             self._calm_since_ns = {}
             if since is not None and t_ns - since < self._interval_ns:
                 return None  # at most one step per sensor interval
-            if not slipped and not settled:
+            if (not slipped and not settled) or blocked:
                 return None
             # the grip that restores the margin at this load and half as much again (a
             # rising load, a pour, would otherwise ask for a step at every sample)
