@@ -126,10 +126,23 @@ print(before[0], after[0], before[1] == after[1], status)
 
 
 def test_compiler_pages_are_released_and_the_kernels_still_run():
-    """After the kernels are loaded, LLVM's pages leave RAM; the compiled kernels stay."""
-    out = subprocess.run(
-        [sys.executable, "-c", RELEASE_SCRIPT], capture_output=True, text=True, check=True
-    ).stdout.split(maxsplit=3)
+    """After the kernels are loaded, LLVM's pages leave the process; the compiled kernels
+    stay. Also while another process maps the same library (a test run, `tactiled sim`):
+    its shared pages are dropped from this process all the same."""
+    sharer = subprocess.Popen(
+        [sys.executable, "-c", "from tactiled.imaging import kernels; kernels.warm(); "
+         "print(flush=True); import sys; sys.stdin.read()"],
+        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert sharer.stdout is not None
+        sharer.stdout.readline()  # LLVM mapped and touched there
+        out = subprocess.run(
+            [sys.executable, "-c", RELEASE_SCRIPT], capture_output=True, text=True, check=True
+        ).stdout.split(maxsplit=3)
+    finally:
+        sharer.kill()
+        sharer.wait()
     before_kb, after_kb, same, status = int(out[0]), int(out[1]), out[2], out[3]
     assert before_kb > 20_000, before_kb  # LLVM was loaded (tens of MB resident)
     assert after_kb < before_kb / 4, (before_kb, after_kb, status)

@@ -127,18 +127,21 @@ def trim_heap() -> None:
         pass  # not glibc: nothing to trim
 
 
+MADV_DONTNEED = 4
 MADV_PAGEOUT = 21  # Linux ≥ 5.4
 COMPILER_LIBRARY = "libllvmlite"  # numba's LLVM: one shared library of ~100 MB
 
 
-def release_compiler_pages(maps_path: str = "/proc/self/maps") -> str:
-    """Unlock and page out the JIT compiler's code once every kernel is compiled.
+def release_compiler_pages(smaps_path: str = "/proc/self/smaps") -> str:
+    """Unlock LLVM's pages and drop them from the process once every kernel is compiled.
 
-    The compiled kernels live in their own anonymous pages; LLVM itself (about 70 MB resident
-    after loading the kernels from numba's cache) runs only to compile or load them, which
-    happens before the loop starts. Its pages are clean file pages: paged out, they cost the
-    loop nothing unless something compiles again (then they are read back, unlocked).
-    Returns the status text; never raises.
+    The compiled kernels live in their own anonymous pages; LLVM itself (70–110 MB resident
+    after loading or compiling the kernels) runs only to compile them, which happens before
+    the loop starts. Its read-only mappings that hold only clean file pages are dropped
+    (``MADV_DONTNEED``: a later touch reads them back from the page cache, even while another
+    process maps the library); the rest (relocated data) is only offered to the kernel
+    (``MADV_PAGEOUT``, which keeps what it cannot write back). Returns the status text; never
+    raises.
     """
     if "llvmlite" not in sys.modules:
         return "not loaded"
@@ -146,24 +149,34 @@ def release_compiler_pages(maps_path: str = "/proc/self/maps") -> str:
         libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
         libc.munlock.argtypes = [ctypes.c_void_p, ctypes.c_size_t]
         libc.madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
-        ranges = []
-        with open(maps_path) as f:
-            for line in f:
-                fields = line.split()
-                if len(fields) > 5 and COMPILER_LIBRARY in fields[5]:
-                    lo, hi = (int(x, 16) for x in fields[0].split("-"))
-                    ranges.append((lo, hi - lo))
         before_kb = _rss_kb()
-        for addr, size in ranges:
+        for addr, size, clean in _library_mappings(smaps_path, COMPILER_LIBRARY):
             libc.munlock(addr, size)  # fails harmlessly where nothing was locked
-            if libc.madvise(addr, size, MADV_PAGEOUT) != 0:
-                err = ctypes.get_errno()
-                return f"kept: madvise(MADV_PAGEOUT): {os.strerror(err)}"
+            libc.madvise(addr, size, MADV_DONTNEED if clean else MADV_PAGEOUT)
         freed_mb = max(0, before_kb - _rss_kb()) / 1024
-    except (OSError, AttributeError) as e:
+    except (OSError, AttributeError, ValueError) as e:
         return f"kept: {e}"
     log.info("runtime: JIT compiler pages released (%.0f MB)", freed_mb)
-    return f"released ({freed_mb:.0f} MB of LLVM code paged out after the kernels were loaded)"
+    return f"released ({freed_mb:.0f} MB of LLVM's pages dropped after the kernels were loaded)"
+
+
+def _library_mappings(smaps_path: str, library: str) -> list[tuple[int, int, bool]]:
+    """(address, size, clean) of each mapping of `library`: clean when it is not writable and
+    holds no private dirty or anonymous page (so dropping its pages loses nothing)."""
+    out: list[tuple[int, int, bool]] = []
+    current: list | None = None
+    with open(smaps_path) as f:
+        for line in f:
+            fields = line.split()
+            if "-" in fields[0] and len(fields) >= 5 and ":" not in fields[0]:  # a mapping
+                current = None
+                if len(fields) > 5 and library in fields[5]:
+                    lo, hi = (int(x, 16) for x in fields[0].split("-"))
+                    current = [lo, hi - lo, "w" not in fields[1]]
+                    out.append(current)  # type: ignore[arg-type]
+            elif current is not None and fields[0] in ("Private_Dirty:", "Anonymous:"):
+                current[2] = current[2] and int(fields[1]) == 0
+    return [(a, n, bool(c)) for a, n, c in out]
 
 
 def _rss_kb() -> int:
