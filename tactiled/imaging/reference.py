@@ -1,16 +1,40 @@
-"""The no-load reference: background and per-pixel noise from frames with nothing touching."""
+"""The no-load reference: background and per-pixel noise from frames with nothing touching.
+
+The spot threshold comes from the noise σ of the pixel's neighbourhood, not of the pixel
+alone: a σ estimated from N = 30 frames is off by ±13 % per pixel (±1 DN of a 4σ = 8 DN
+threshold), and that fixed pattern, subtracted under every spot, moved the spot centroid by a
+sub-pixel error that no averaging of frames removes (docs/imaging.md, "Spot centroid"). The
+variance averaged over a SIGMA_WINDOW_PX square follows any smooth change of the noise (shot
+noise under vignetting) with an error of about 1 %. A pixel much noisier than its
+neighbourhood (a hot pixel) keeps its own σ, so it cannot flicker above the threshold.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from tactiled.config import ImagingConfig
 from tactiled.errors import DataError
 from tactiled.imaging.layout import SensorMap
 from tactiled.types import Frame
+
+SIGMA_WINDOW_PX = 15  # the neighbourhood whose mean variance sets a pixel's threshold
+HOT_SIGMA_RATIO = 1.5  # a pixel this much noisier than its neighbourhood keeps its own σ
+
+
+def threshold_sigma(sigma_dn: np.ndarray) -> np.ndarray:
+    """The σ the spot threshold uses: √ of the variance averaged over the pixel's
+    SIGMA_WINDOW_PX square (edges mirrored), or the pixel's own σ where that is more than
+    HOT_SIGMA_RATIO times larger (hot pixels)."""
+    var = np.square(sigma_dn, dtype=np.float64)
+    local = np.sqrt(
+        cv2.blur(var, (SIGMA_WINDOW_PX, SIGMA_WINDOW_PX), borderType=cv2.BORDER_REFLECT)
+    )
+    return np.where(sigma_dn > HOT_SIGMA_RATIO * local, sigma_dn, local)
 
 
 @dataclass(frozen=True)
@@ -19,7 +43,7 @@ class NoLoadReference:
 
     mean_dn: np.ndarray  # (H, W) float32 background
     sigma_dn: np.ndarray  # (H, W) float32 per-pixel noise
-    threshold_dn: np.ndarray  # (H, W) float32 = max(k·σ, threshold_min_dn)
+    threshold_dn: np.ndarray  # (H, W) float32 = max(k·threshold_sigma(σ), threshold_min_dn)
     n_frames: int
 
     @property
@@ -56,7 +80,9 @@ class NoLoadReference:
         mean = acc / n
         var = np.maximum(acc2 / n - mean * mean, 0.0) * (n / (n - 1))
         sigma = np.sqrt(var)
-        thr = np.maximum(imaging_cfg.threshold_k_sigma * sigma, imaging_cfg.threshold_min_dn)
+        thr = np.maximum(
+            imaging_cfg.threshold_k_sigma * threshold_sigma(sigma), imaging_cfg.threshold_min_dn
+        )
         return cls(
             mean_dn=mean.astype(np.float32),
             sigma_dn=sigma.astype(np.float32),

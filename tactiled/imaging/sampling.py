@@ -3,13 +3,18 @@
 The camera delivers several frames per sensor sample (60 fps against 100 ms: six). The
 urgent checks (R1 contact, R8/R9 force limits) run on each frame; the sample logic (R2–R4,
 R6, R10) reads one sample per interval. ``SampleWindow`` gives it the last ``n`` healthy
-readings combined robustly per element — the median of Fn and of each shear axis — so the
-sample's noise drops by about √(0.7·n) (docs/imaging.md, "Controller samples"). Fn is a
-monotone function of G and Ft an affine function of the spot centroid, so the median of the
-forces is the force of the median G and centroid. With an odd n a step change (a slip) moves
-the median whole, at the sample whose window holds most of the new frames: it is never split
-over two samples below the dr threshold, as a mean would split it. The fingertip aggregates (Fmax, Ftotal, the centroid x_G, y_G of
-R3) are recomputed from the combined element forces exactly as the pipeline computes them.
+readings combined robustly per element (docs/imaging.md, "Controller samples"):
+
+- Fn: the median. Fn is a monotone function of G, so it is the force of the median G.
+- shear, per axis: the mean of the frames whose spot displacement lies within
+  ``step_mm`` (half the slip threshold dr_mm) of the median displacement. Frame noise
+  averages as in a plain mean (the median alone keeps √(1.4) of it), while a step of
+  more than step_mm (a slip) leaves the minority frames out: with an odd n the step shows
+  whole at the sample whose window holds most of the new frames, never split over two
+  samples below the dr threshold as a mean would split it; an outlier frame is left out.
+
+The fingertip aggregates (Fmax, Ftotal, the centroid x_G, y_G of R3) are recomputed from the
+combined element forces exactly as the pipeline computes them.
 """
 
 from __future__ import annotations
@@ -37,13 +42,33 @@ def combine(values: np.ndarray) -> np.ndarray:
     return np.median(values, axis=0)
 
 
+def combine_steps(values: np.ndarray, step: float) -> np.ndarray:
+    """Per element over axis 0 (frames): the mean of the values within `step` of their
+    median (the median where none is, which an even count can give)."""
+    med = np.median(values, axis=0)
+    near = np.abs(values - med) <= step
+    n = near.sum(axis=0)
+    total = np.where(near, values, 0.0).sum(axis=0)
+    return np.where(n > 0, total / np.maximum(n, 1), med)
+
+
 class SampleWindow:
     """The last `n_frames` healthy readings of one sensor and their combination."""
 
-    def __init__(self, n_frames: int, pos_mm: np.ndarray, k_n_mm: np.ndarray, shear_centroid: bool):
+    def __init__(
+        self,
+        n_frames: int,
+        pos_mm: np.ndarray,
+        k_n_mm: np.ndarray,
+        shear_centroid: bool,
+        step_mm: float,
+    ):
         if n_frames < 1:
             raise ValueError(f"n_frames must be ≥ 1, got {n_frames}")
+        if not step_mm > 0:
+            raise ValueError(f"step_mm must be > 0, got {step_mm}")
         self.n_frames = int(n_frames)
+        self.step_mm = float(step_mm)  # shear: displacement steps larger than this stay whole
         self._pos_mm = np.asarray(pos_mm, dtype=float)  # (K, 2) element positions
         self._k_n_mm = np.asarray(k_n_mm, dtype=float)  # (K, 2) shear stiffness
         self._shear_centroid = bool(shear_centroid)
@@ -59,7 +84,8 @@ class SampleWindow:
             return None
         m = pipeline.map
         pos = np.stack([m.x_mm, m.y_mm], 1)
-        return cls(n_frames, pos, pipeline.model.k_n_mm, pipeline.centroid_shear)
+        step_mm = 0.5 * pipeline.control.dr_mm
+        return cls(n_frames, pos, pipeline.model.k_n_mm, pipeline.centroid_shear, step_mm)
 
     def clear(self) -> None:
         self._fn.clear()
@@ -75,7 +101,9 @@ class SampleWindow:
         if len(self._fn) == 1:
             return reading
         fn = combine(np.stack(self._fn))
-        ft = combine(np.stack(self._ft))
+        # shear as spot displacement (mm) so the step is the same on any feeler
+        disp_mm = combine_steps(np.stack(self._ft) / self._k_n_mm, self.step_mm)
+        ft = disp_mm * self._k_n_mm
         ft[fn <= 0.0] = 0.0  # as the pipeline: no shear without contact
         return self._reading(reading, fn, ft)
 
