@@ -17,6 +17,7 @@ from tactiled.calibration.fit import fit_normal_curve, fit_shear_coefficients
 
 from tactiled.config import Config
 from tactiled.imaging.calibration import Calibration
+from tactiled.imaging.extract import Extractor
 from tactiled.imaging.layout import SensorMap
 from tactiled.imaging.pipeline import Pipeline, dr_mm
 from tactiled.imaging.sampling import SampleWindow, combine, frames_per_sample
@@ -34,8 +35,21 @@ CAL_FRAMES = 16  # frames averaged per calibration level (the fit's own noise st
 NO_ZEROING = dataclasses.replace(CFG.control, contact_n=0.0)
 
 
+def todays_estimator(p: Pipeline) -> None:
+    """The single-frame estimator before controller samples and the centroid rework, the
+    baseline of the accuracy figures: the spot threshold from each pixel's own σ and the
+    plain intensity-weighted centroid (W = E)."""
+    ref = p.reference
+    im = CFG.imaging
+    thr = np.maximum(im.threshold_k_sigma * ref.sigma_dn, im.threshold_min_dn)
+    p.reference = dataclasses.replace(ref, threshold_dn=thr.astype(np.float32))
+    p.extractor = Extractor(p.map, p.reference, im.saturation_dn, centroid_knee_dn=0.0)
+    p._no_sat_ref = p.extractor.no_saturation
+
+
 class Rig:
-    def __init__(self, seed: int, shear_n_per_mm: float = 2.0):
+    def __init__(self, seed: int, shear_n_per_mm: float = 2.0, today: bool = False):
+        self.today = today  # today's single-frame estimator (todays_estimator)
         self.map = SensorMap.default()
         self.params = RendererParams(shear_n_per_mm=shear_n_per_mm)
         self.renderer = Renderer(self.map, self.params, seed=seed)
@@ -51,6 +65,8 @@ class Rig:
     def pipeline(self, cal: Calibration | None, control=NO_ZEROING) -> Pipeline:
         p = Pipeline(self.map, cal, CFG.imaging, control)
         p.set_reference(self.reference)
+        if self.today:
+            todays_estimator(p)
         return p
 
     def calibrate(self) -> Calibration:
@@ -89,11 +105,13 @@ class Rig:
         return Calibration.from_fit("sampling", m, curves, shear)
 
 
-def measure(shear_n_per_mm: float, n_frames: int, samples: int = 60, seed: int = 31):
+def measure(
+    shear_n_per_mm: float, n_frames: int, samples: int = 60, seed: int = 31, today: bool = False
+):
     """(shear RMSE, worst element shear RMSE, normal RMSE, worst normal) in N at the samples:
     held-out random loads 0.1–2 N, shear up to ±(0.25 · stiffness · 0.5) N, held for one
-    sensor interval each."""
-    rig = Rig(seed, shear_n_per_mm)
+    sensor interval each; calibrated and measured with today's estimator if `today`."""
+    rig = Rig(seed, shear_n_per_mm, today)
     p = rig.pipeline(rig.calibrate())
     window = SampleWindow.of(p, n_frames)
     rng = np.random.default_rng(7)
@@ -216,13 +234,16 @@ def test_single_frame_setting_gives_no_window():
 # ---------------------------------------------------------------------------- accuracy
 @pytest.mark.parametrize("stiffness", [2.0, 8.0])
 def test_shear_rmse_at_samples_halves_and_normal_does_not_worsen(stiffness):
-    """Shear RMSE at the 100 ms samples well below the single-frame figure, on the default
-    feelers and on feelers 4× stiffer; normal RMSE not worse. Measured 0.64× (docs/imaging.md:
-    the noise part halves; a sub-pixel centroid bias that no averaging removes stays)."""
+    """Shear RMSE at the 100 ms samples at most half of the single-frame figure of the
+    estimator as it was before (a frame alone, per-pixel σ threshold, plain centroid: the
+    baseline stays that figure), on the default feelers and on feelers 4× stiffer; normal
+    RMSE not worse than that baseline's, nor than a single frame of the estimator now."""
+    today = measure(stiffness, 1, today=True)
     one = measure(stiffness, 1)
     many = measure(stiffness, N_COMBINED)
-    assert many[0] <= 0.7 * one[0], f"shear {many[0]:.5f} N vs single frame {one[0]:.5f} N"
-    assert many[2] <= one[2] * 1.02, f"normal {many[2]:.5f} N vs single frame {one[2]:.5f} N"
+    assert many[0] <= 0.5 * today[0], f"shear {many[0]:.5f} N vs single frame {today[0]:.5f} N"
+    assert many[2] <= today[2], f"normal {many[2]:.5f} N vs single frame {today[2]:.5f} N"
+    assert many[2] <= one[2], f"normal {many[2]:.5f} N vs one frame now {one[2]:.5f} N"
 
 
 def test_no_false_slips_at_rest_600_samples():

@@ -11,8 +11,15 @@ the intensity above the per-pixel threshold level (μ the no-load mean, thr = ma
 threshold_min_dn), light the LED level against the reference), in float32. It is the
 integrand of the integrated gray value G: continuous at the threshold, so a pixel flickering
 across it adds almost nothing, which keeps G and the centroid quiet at rest (no false
-slips, R3). Per element G = ΣE, the intensity-weighted centroid (Σx·E, Σy·E) / G (sub-pixel,
-NaN where G = 0), the area (pixels with E > 0) and the saturated pixels (f ≥ saturation_dn).
+slips, R3). Per element G = ΣE, the sub-pixel centroid (Σx·W, Σy·W) / ΣW with the weight
+
+    W = E² / (E + knee),  knee = CENTROID_KNEE_DN
+
+(NaN where G = 0), the area (pixels with E > 0) and the saturated pixels (f ≥ saturation_dn).
+E itself has a kink at the threshold; sampled on the pixel grid, the centroid of E moves
+with the spot's sub-pixel phase (pixel-locking, ±0.008 px at 1 N on the default spot). W
+leaves the threshold with zero slope and grows like E − knee on the spot, which cuts that
+error to an eighth without adding noise (docs/imaging.md, "Spot centroid").
 
 The block is reduced by one compiled kernel (`tactiled.imaging.kernels.spots`, numba; one
 call per frame, sums in float64).
@@ -45,16 +52,28 @@ ROI_MARGIN_PX = 3  # background samples keep this far from any ROI
 # The candidate table serves light levels within ± this share of the one it was built for
 # (rebuilt about once a minute at the LED's 0.5 %/min; a wider band admits more rows).
 CANDIDATE_BAND = 0.005
+# Centroid weights W = E²/(E + knee): smooth at the threshold (pixel-locking of a kinked
+# weight), about E − knee on the spot; twice the default threshold (docs/imaging.md).
+CENTROID_KNEE_DN = 16.0
 
 
 class Extractor:
     """Preallocated spot extraction for one sensor map and no-load reference."""
 
-    def __init__(self, sensor_map: SensorMap, reference: NoLoadReference, saturation_dn: int = 255):
+    def __init__(
+        self,
+        sensor_map: SensorMap,
+        reference: NoLoadReference,
+        saturation_dn: int = 255,
+        centroid_knee_dn: float = CENTROID_KNEE_DN,
+    ):
         if reference.shape != (sensor_map.height_px, sensor_map.width_px):
             raise ValueError("extractor: reference and sensor map differ in image size")
+        if not (math.isfinite(centroid_knee_dn) and centroid_knee_dn >= 0):
+            raise ValueError(f"extractor: centroid knee {centroid_knee_dn!r} is not ≥ 0")
         self.map = sensor_map
         self.saturation_dn = int(saturation_dn)
+        self.centroid_knee_dn = float(centroid_knee_dn)  # 0: W = E (the plain centroid)
         h, w = reference.shape
         k = sensor_map.n_elements
         rw, rh = sensor_map.roi_size_px
@@ -152,7 +171,7 @@ class Extractor:
         centroid = np.empty((k, 2))
         area = np.empty(k, np.int64)
         n_sat = self._spots(
-            block, self._cand_level, self._level, light, self.saturation_dn,
+            block, self._cand_level, self._level, light, self.saturation_dn, self.centroid_knee_dn,
             self._ox, self._oy, self._origin, g, centroid, area, self._sat,
         )  # fmt: skip
         self.centroid_px = centroid  # (K, 2) this frame's centroids as (x, y)

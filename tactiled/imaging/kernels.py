@@ -14,11 +14,14 @@ from typing import Any
 import numpy as np
 
 
-def spots(block, cand, level, light, sat_dn, ox, oy, origin, g_out, centroid, area, sat):
+def spots(block, cand, level, light, sat_dn, knee_dn, ox, oy, origin, g_out, centroid, area,
+          sat):  # fmt: skip
     """Per element of a (K·rh, rw) uint8 ROI block (element i = rows i·rh … i·rh + rh − 1):
     g_out[i] = G / light, centroid[i] = (cx, cy), area[i] (pixels with E > 0) and sat[i]
-    (pixels ≥ sat_dn),
-    with E = f − light·level in float32 and sums in float64. A row is evaluated only if one
+    (pixels ≥ sat_dn), with E = f − light·level in float32 and sums in float64. G = ΣE; the
+    centroid weighs each pixel by W = E²/(E + knee_dn), which leaves the threshold with zero
+    slope (E's kink there pixel-locks the centroid) and is E − knee_dn + … on the spot.
+    A row is evaluated only if one
     of its pixels is above the uint8 candidate table `cand` (⌊light_lo·level⌋, light_lo ≤
     light, capped below sat_dn): other rows can hold no E > 0 and no saturated pixel.
     Returns the number of saturated pixels."""
@@ -26,13 +29,16 @@ def spots(block, cand, level, light, sat_dn, ox, oy, origin, g_out, centroid, ar
     rw = block.shape[1]
     rh = block.shape[0] // k
     lf = np.float32(light)
+    kf = np.float32(knee_dn)
     zero = np.float32(0.0)
+    tiny = np.float32(1e-30)
     n_sat = 0
     flat = block.reshape(-1)
     flat_cand = cand.reshape(-1)
     n_el = rh * rw
     for i in range(k):
         g = 0.0
+        w = 0.0
         mx = 0.0
         my = 0.0
         n_on = 0
@@ -53,20 +59,24 @@ def spots(block, cand, level, light, sat_dn, ox, oy, origin, g_out, centroid, ar
             # row sums in float32 (33 terms), element sums in float64; branch-free so the
             # row loop vectorises
             rg = zero
+            rw_ = zero
             rx = zero
             for c in range(rw):
                 f = block[j, c]
                 e = max(np.float32(f) - lf * level[j, c], zero)
+                we = e * e / max(e + kf, tiny)  # knee 0: W = E (0 where E = 0)
                 rg += e
-                rx += e * np.float32(c - ox)
+                rw_ += we
+                rx += we * np.float32(c - ox)
                 n_on += e > zero
                 n_hot += f >= sat_dn
             g += rg
+            w += rw_
             mx += rx
-            my += rg * (r - oy)
-        if g > 0.0:
-            centroid[i, 0] = mx / g + origin[i, 0]
-            centroid[i, 1] = my / g + origin[i, 1]
+            my += rw_ * (r - oy)
+        if w > 0.0:
+            centroid[i, 0] = mx / w + origin[i, 0]
+            centroid[i, 1] = my / w + origin[i, 1]
         else:  # no spot: no centroid
             centroid[i, 0] = np.nan
             centroid[i, 1] = np.nan
@@ -172,7 +182,7 @@ def warm() -> None:
     u8 = np.zeros((2, 3), np.uint8)
     one = np.zeros((1, 2))
     n1 = np.zeros(1, np.int64)
-    get("spots")(u8, u8, np.zeros((2, 3), np.float32), 1.0, 255, 1.0, 0.5, one, np.empty(1),
+    get("spots")(u8, u8, np.zeros((2, 3), np.float32), 1.0, 255, 16.0, 1.0, 0.5, one, np.empty(1),
                  np.empty((1, 2)), n1.copy(), n1.copy())  # fmt: skip
     get("background")(u8.reshape(-1), np.zeros(2, np.intp), 255)
     get("normal")(np.zeros(1), np.array([[0.0, 1.0]]), np.zeros((1, 1)), np.ones((1, 1)), 0.1,
