@@ -11,7 +11,7 @@ import yaml
 from tactiled.config import Config
 from tactiled.errors import DataError, Exit, InputMissing
 from tactiled.imaging.calibration import Calibration, ForceModel, NormalCurve
-from tactiled.imaging.extract import Extractor
+from tactiled.imaging.extract import CENTROID_KNEE_DN, Extractor
 from tactiled.imaging.layout import RING_COUNTS, SensorMap
 from tactiled.imaging.pipeline import Pipeline, dr_mm, light_drift_flagged
 from tactiled.imaging.reference import NoLoadReference, subtract_background
@@ -126,7 +126,13 @@ def test_reference_mean_sigma_and_threshold(ref_frames):
     stack = np.stack(ref_frames).astype(float)
     np.testing.assert_allclose(ref.mean_dn, stack.mean(0), atol=1e-4)
     np.testing.assert_allclose(ref.sigma_dn, stack.std(0, ddof=1), atol=1e-3)
-    expect = np.maximum(CFG.imaging.threshold_k_sigma * stack.std(0, ddof=1), 3.0)
+    # the threshold's σ: the variance's mean over the 15×15 neighbourhood (edges mirrored),
+    # the pixel's own where that is 1.5 times larger
+    sd = stack.std(0, ddof=1)
+    pad = np.pad(sd**2, 7, mode="symmetric")
+    win = np.lib.stride_tricks.sliding_window_view(pad, (15, 15))
+    local = np.sqrt(win.mean((2, 3)))
+    expect = np.maximum(CFG.imaging.threshold_k_sigma * np.where(sd > 1.5 * local, sd, local), 3.0)
     np.testing.assert_allclose(ref.threshold_dn, expect, atol=1e-3)
     # Read noise σ ≈ 2 DN inside the dome: the measured per-pixel σ says so.
     assert 1.7 < float(np.median(ref.sigma_dn[200:280, 280:360])) < 2.3
@@ -167,9 +173,10 @@ def test_extractor_matches_direct_computation(sensor_map, renderer, ref_frames):
         assert sp.g[i] == pytest.approx(g, rel=1e-5, abs=1e-3)
         assert sp.area_px[i] == np.count_nonzero(e)
         if g > 0:
+            w = e * e / (e + CENTROID_KNEE_DN)  # the centroid's weight
             ys, xs = np.mgrid[y0:y1, x0:x1]
-            assert sp.cx_px[i] == pytest.approx((xs * e).sum() / g, abs=1e-4)
-            assert sp.cy_px[i] == pytest.approx((ys * e).sum() / g, abs=1e-4)
+            assert sp.cx_px[i] == pytest.approx((xs * w).sum() / w.sum(), abs=1e-4)
+            assert sp.cy_px[i] == pytest.approx((ys * w).sum() / w.sum(), abs=1e-4)
         else:
             assert np.isnan(sp.cx_px[i]) and np.isnan(sp.cy_px[i])
     assert sp.saturated_px[30] == 1 and sp.saturated_px[0] == 0

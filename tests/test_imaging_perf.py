@@ -19,7 +19,7 @@ from tactiled.config import Config
 from tactiled.errors import DataError
 from tactiled.imaging import extract as extract_mod
 from tactiled.imaging.calibration import Calibration, ForceModel, NormalCurve
-from tactiled.imaging.extract import Extractor
+from tactiled.imaging.extract import CENTROID_KNEE_DN, Extractor
 from tactiled.imaging.layout import SensorMap
 from tactiled.imaging.pipeline import Pipeline
 from tactiled.imaging.reference import NoLoadReference
@@ -38,7 +38,8 @@ def _setup(sensor_map: SensorMap, seed: int = 3):
 
 
 def _dense_spots(gray, ref: NoLoadReference, m: SensorMap, light: float, sat_dn: int = 255):
-    """Per element, the definitions written out: E over the whole ROI, float64 sums."""
+    """Per element, the definitions written out: E over the whole ROI, the centroid weight
+    W = E²/(E + knee) in float32 like E, float64 sums."""
     level = (ref.mean_dn + ref.threshold_dn).astype(np.float32)
     k = m.n_elements
     g, cx, cy = np.zeros(k), np.full(k, np.nan), np.full(k, np.nan)
@@ -46,11 +47,12 @@ def _dense_spots(gray, ref: NoLoadReference, m: SensorMap, light: float, sat_dn:
     for i, (x0, y0, x1, y1) in enumerate(m.roi.tolist()):
         f = gray[y0:y1, x0:x1]
         e = np.maximum(f.astype(np.float32) - np.float32(light) * level[y0:y1, x0:x1], 0)
+        w = (e * e / (e + np.float32(CENTROID_KNEE_DN))).astype(np.float64)
         e = e.astype(np.float64)
         s = e.sum()
         ys, xs = np.mgrid[y0:y1, x0:x1]
         if s > 0:
-            cx[i], cy[i] = (xs * e).sum() / s, (ys * e).sum() / s
+            cx[i], cy[i] = (xs * w).sum() / w.sum(), (ys * w).sum() / w.sum()
         g[i] = s / light
         area[i] = np.count_nonzero(e)
         sat[i] = np.count_nonzero(f >= sat_dn)
