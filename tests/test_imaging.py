@@ -15,7 +15,7 @@ from tactiled.imaging.extract import CENTROID_KNEE_DN, Extractor
 from tactiled.imaging.layout import RING_COUNTS, SensorMap
 from tactiled.imaging.pipeline import Pipeline, dr_mm, light_drift_flagged
 from tactiled.imaging.reference import NoLoadReference, subtract_background
-from tactiled.sim.renderer import Renderer
+from tactiled.sim.renderer import Renderer, RendererParams
 from tactiled.types import Frame
 
 CFG = Config()
@@ -429,3 +429,43 @@ def test_extractor_refuses_a_bad_frame(sensor_map, ref_frames):
         ex.extract(np.zeros((240, 320), np.uint8))
     with pytest.raises(DataError, match="expected a 640x480 uint8"):
         ex.extract(np.zeros((480, 640), np.float32))
+
+
+# ---------------------------------------------------------------------- sub-pixel centroid
+def _phase_error_px(extractor, renderer, sensor_map, fn_n: float) -> float:
+    """RMS centroid error of noise-free spots stepped across a pixel in 1/20 px (x, and y
+    at 0.37 of it), each element's mean error removed (a calibration takes it out)."""
+    k = sensor_map.n_elements
+    errs = []
+    for phase in np.arange(0.0, 1.0, 0.05):
+        ft = np.zeros((k, 2))
+        ft[:, 0] = phase * sensor_map.mm_per_px * renderer.params.shear_n_per_mm
+        ft[:, 1] = 0.37 * ft[:, 0]
+        sp = extractor.extract(renderer.render(0, np.full(k, fn_n), ft))
+        shift = renderer.spot_shift_px(ft)
+        errs.append(
+            np.stack([sp.cx_px - sensor_map.cx_px - shift[:, 0],
+                      sp.cy_px - sensor_map.cy_px - shift[:, 1]], 1)
+        )  # fmt: skip
+    e = np.array(errs)
+    return float(np.sqrt(np.mean(np.square(e - e.mean(0)))))
+
+
+def test_centroid_weights_cut_the_pixel_locking():
+    """W = E²/(E + knee) against the plain intensity-weighted centroid (W = E, knee 0) on
+    the same noise-free frames, threshold 8 DN (the default's 4σ): the kinked weight's
+    sub-pixel phase error is more than halved on small spots (measured 0.0053 → 0.0024 px
+    at 0.2 N) and smaller on large ones (0.0019 → 0.0016 px at 1 N); what remains is
+    mostly the renderer's rounding of each spot to whole DN."""
+    m = SensorMap.default()
+    params = RendererParams(read_noise_dn=0.0, led_drift_pct_per_min=0.0)
+    r = Renderer(m, params, seed=4)
+    k = m.n_elements
+    blank = [r.render(0, np.zeros(k), np.zeros((k, 2))) for _ in range(2)]
+    ref = NoLoadReference.from_frames(blank, dataclasses.replace(CFG.imaging, threshold_min_dn=8.0))
+    knee = Extractor(m, ref)
+    plain = Extractor(m, ref, centroid_knee_dn=0.0)
+    for fn_n, ratio in ((0.2, 0.6), (1.0, 0.95)):
+        e_knee = _phase_error_px(knee, r, m, fn_n)
+        e_plain = _phase_error_px(plain, r, m, fn_n)
+        assert e_knee <= ratio * e_plain, f"{fn_n} N: {e_knee:.5f} px vs plain {e_plain:.5f} px"

@@ -20,7 +20,7 @@ from tactiled.imaging.calibration import Calibration
 from tactiled.imaging.extract import Extractor
 from tactiled.imaging.layout import SensorMap
 from tactiled.imaging.pipeline import Pipeline, dr_mm
-from tactiled.imaging.sampling import SampleWindow, combine, frames_per_sample
+from tactiled.imaging.sampling import SampleWindow, combine, combine_steps, frames_per_sample
 from tactiled.sim.renderer import Renderer, RendererParams
 from tactiled.types import Frame, TactileReading
 from tests.helpers import false_slips, rest_loads
@@ -190,6 +190,18 @@ def test_combination_is_the_median_and_ignores_an_outlier():
     assert combine(v)[0] == pytest.approx(1.0)
 
 
+def test_shear_combination_averages_noise_and_keeps_a_step_whole():
+    step = 0.002
+    noise = np.array([[0.0101], [0.0099], [0.0103], [0.0097], [0.0100]])
+    assert combine_steps(noise, step)[0] == pytest.approx(noise.mean())  # all within: the mean
+    slip = np.array([[0.010], [0.010], [0.015], [0.015], [0.015]])  # a 0.005 step, 3 frames new
+    assert combine_steps(slip, step)[0] == pytest.approx(0.015)  # whole, not 3/5 of it
+    outlier = np.array([[0.010], [0.010], [0.010], [0.010], [0.5]])
+    assert combine_steps(outlier, step)[0] == pytest.approx(0.010)
+    even = np.array([[0.0], [0.0], [0.01], [0.01]])  # none within the step of the median
+    assert combine_steps(even, step)[0] == pytest.approx(0.005)  # the median then
+
+
 def test_frames_per_sample_is_odd_within_the_interval():
     assert frames_per_sample(None, 100.0, 60.0) == 5
     assert frames_per_sample(None, 100.0, 30.0) == 3
@@ -273,14 +285,16 @@ def test_a_slip_anywhere_in_the_interval_shows_whole_in_one_sample():
 
 if __name__ == "__main__":
     for k_sh in (2.0, 8.0):
-        for n in (1, 3, N_COMBINED, PER_SAMPLE):
-            s, sw, f, fw = measure(k_sh, n)
+        for n, today in ((1, True), (1, False), (3, False), (N_COMBINED, False)):
+            s, sw, f, fw = measure(k_sh, n, today=today)
             print(
-                f"{k_sh:g} N/mm, {n} frame(s): shear RMSE {s:.5f} N (worst element {sw:.5f}),"
-                f" normal RMSE {f:.5f} N (worst {fw:.5f})"
+                f"{k_sh:g} N/mm, {n} frame(s){' (estimator before)' if today else ''}: shear RMSE"
+                f" {s:.5f} N (worst element {sw:.5f}), normal RMSE {f:.5f} N (worst {fw:.5f})"
             )
     for n in (1, N_COMBINED):
-        print(f"rest 600 samples, {n} frame(s): false slips, worst dr =", samples_at_rest(600, n))
+        for n_rest in (600, 6000):
+            print(f"rest {n_rest} samples, {n} frame(s): false slips, worst dr =",
+                  samples_at_rest(n_rest, n))  # fmt: skip
     for at in range(PER_SAMPLE):
         d = np.array(slip_dr(0.0045, N_COMBINED, at_frame=at))
         print(
