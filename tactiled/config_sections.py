@@ -156,9 +156,10 @@ class ImagingConfig:
     )
     sample_frames: int | None = opt(
         None,
-        "Frames combined per element (trimmed mean) into each controller sample; null: the "
-        "frames of one sensor interval (6 at 100 ms and 60 fps); 1: the newest frame only. "
-        "Urgent checks still use every single frame (docs/imaging.md, Controller samples).",
+        "Frames combined per element (Fn: median; shear: mean of the frames near the median) "
+        "into each controller sample; null: the largest odd count within one sensor interval "
+        "(5 at 100 ms and 60 fps); 1: the newest frame only. Urgent checks still use every "
+        "single frame (docs/imaging.md, Controller samples).",
         ge=1,
         le=1000,
     )

@@ -32,8 +32,8 @@ class ElementSpots:
     """Per-element spot measurements of one frame (arrays of length K)."""
 
     g: np.ndarray  # integrated background-subtracted gray value above threshold, DN·px
-    cx_px: np.ndarray  # intensity-weighted centroid, image x, sub-pixel (NaN where no spot)
-    cy_px: np.ndarray  # intensity-weighted centroid, image y, sub-pixel (NaN where no spot)
+    cx_px: np.ndarray  # spot centroid (weights E²/(E + knee)), image x, sub-pixel (NaN: no spot)
+    cy_px: np.ndarray  # spot centroid, image y, sub-pixel (NaN where no spot)
     area_px: np.ndarray  # pixels above threshold
     saturated_px: np.ndarray  # pixels at the saturation level
 

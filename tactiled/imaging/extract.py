@@ -8,7 +8,8 @@ per row). The per-pixel quantity is
     E = max(f − light·(μ + thr), 0)
 
 the intensity above the per-pixel threshold level (μ the no-load mean, thr = max(k·σ,
-threshold_min_dn), light the LED level against the reference), in float32. It is the
+threshold_min_dn) with σ the noise of the pixel's neighbourhood (tactiled.imaging.reference),
+light the LED level against the reference), in float32. It is the
 integrand of the integrated gray value G: continuous at the threshold, so a pixel flickering
 across it adds almost nothing, which keeps G and the centroid quiet at rest (no false
 slips, R3). Per element G = ΣE, the sub-pixel centroid (Σx·W, Σy·W) / ΣW with the weight

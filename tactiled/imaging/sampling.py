@@ -8,7 +8,7 @@ readings combined robustly per element (docs/imaging.md, "Controller samples"):
 - Fn: the median. Fn is a monotone function of G, so it is the force of the median G.
 - shear, per axis: the mean of the frames whose spot displacement lies within
   ``step_mm`` (half the slip threshold dr_mm) of the median displacement. Frame noise
-  averages as in a plain mean (the median alone keeps √(1.4) of it), while a step of
+  averages as in a plain mean (the median alone keeps more of it), while a step of
   more than step_mm (a slip) leaves the minority frames out: with an odd n the step shows
   whole at the sample whose window holds most of the new frames, never split over two
   samples below the dr threshold as a mean would split it; an outlier frame is left out.
