@@ -327,9 +327,9 @@ class ControlConfig:
     grip_hold_start_n: float = opt(
         0.45,
         "Stop force a soft or medium object is first held at, as a fingertip's total normal "
-        "force Σ fn (grip adaptation: it rises with the load the lift puts on the grip; "
-        "lower, a tilted wall creeps under the grip: Experiment II's cup slips 107 times at "
-        "0.2 N, 39 at 0.3 N, 21 at 0.45 N).",
+        "force Σ fn (grip adaptation: it rises with the load the lift puts on the grip). "
+        "Experiment II's cup slips 18 times at 0.2 N, 24 at 0.3 N, 25 at 0.45 N "
+        "(docs/twin.md).",
         gt=0,
         le=MAX_N,
     )
