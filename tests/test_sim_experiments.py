@@ -3,7 +3,8 @@
 - calib-aluminium → hard (at lift-off under the default rules; on the table with the
   option `control.distinguish_at_stop`), and why it is not classified before the lift;
 - exp1-paper-box → soft, not crushed, not dropped, through lift and twist;
-- exp2-paper-cup → soft, not crushed, not dropped, a slip and a re-push after each pour.
+- exp2-paper-cup → soft, not crushed, not dropped, a slip after each pour, re-pushed by a
+  finger below F1 (R10) and not by one at F1 (R8).
 """
 
 from __future__ import annotations
@@ -79,9 +80,11 @@ def test_exp1_paper_box_soft_through_lift_and_twist():
     assert r["max_element_true_n"] < 1.8
 
 
-def test_exp2_paper_cup_holds_through_three_pours_with_slip_and_repush_each_time_R10():
-    # The paper's rules (grip adaptation off): each pour's slip is answered by an R10
-    # re-push. With adaptation on, a raised grip may hold a pour without slipping (below).
+def test_exp2_paper_cup_holds_through_three_pours_slipping_after_each_R8_R10():
+    # The paper's rules (grip adaptation off): each pour makes the cup slip; a finger below
+    # F1 at the slip re-pushes (R10), one at F1 does not (R8 bounds it). Whether a finger
+    # is just below or at F1 at a pour's slips varies by a few mN (the 55 s pour's slips
+    # find both at F1). With adaptation on, a raised grip may hold a pour without slipping.
     cfg = Config()
     cfg.control.grip_adaptation = False
     out = run_scenario(load_scenario("exp2-paper-cup"), cfg)
@@ -89,11 +92,21 @@ def test_exp2_paper_cup_holds_through_three_pours_with_slip_and_repush_each_time
     assert r["object_class"] == "soft"
     assert not r["crushed"] and not r["dropped"] and not r["estop"]
     assert r["object_lifted_mm"] > 18.0
+    f1_n = cfg.control.f1_n
+    repushed = {(e.finger, e.t_ns) for e in out.events if e.type == "repush_start"}
+    pushes_after = 0
     for pour_s in (40.0, 55.0, 70.0):
-        slips = [t for t in r["slip_at_s"] if pour_s <= t < pour_s + 3.0]
-        pushes = [t for t in r["repush_at_s"] if pour_s <= t < pour_s + 3.0]
+        slips = [
+            e for e in out.events if e.type == "slip" and pour_s <= e.t_ns / 1e9 < pour_s + 3.0
+        ]
         assert slips, f"no slip detected after the pour at {pour_s} s"
-        assert pushes, f"no re-push after the pour at {pour_s} s"
+        for e in slips:
+            if e.values["repush"]:  # R10: below F1, a re-push at that sample
+                assert e.values["fn_n"] < f1_n and (e.finger, e.t_ns) in repushed, e
+                pushes_after += 1
+            else:  # R8: at F1 already
+                assert e.values["fn_n"] >= f1_n, e
+    assert pushes_after >= 1  # R10 is exercised
     assert r["max_element_true_n"] < 1.8
 
 
@@ -108,7 +121,7 @@ def test_exp2_paper_cup_grip_adaptation_raises_the_grip_after_pours_without_crus
     assert not r["crushed"] and not r["dropped"] and not r["estop"]
     assert r["max_grip_n"] < 2.0 and r["object_lifted_mm"] > 18.0
     # No more slips than the 30 of the paper's rules before this option existed (the issue's
-    # figure); the paper's rules give 26 with today's controller samples.
+    # figure); the paper's rules give 23 with today's controller samples and centroid.
     assert r["slip_events"] <= 30
     grips = [e for e in out.events if e.type == "grip"]
     reasons = ("load", "margin", "slip", "load_gone")
