@@ -127,15 +127,30 @@ def test_reference_mean_sigma_and_threshold(ref_frames):
     np.testing.assert_allclose(ref.mean_dn, stack.mean(0), atol=1e-4)
     np.testing.assert_allclose(ref.sigma_dn, stack.std(0, ddof=1), atol=1e-3)
     # the threshold's σ: the variance's mean over the 15×15 neighbourhood (edges mirrored),
-    # the pixel's own where that is 1.5 times larger
+    # the pixel's own where that is 5 standard errors (of a σ from N frames) larger
     sd = stack.std(0, ddof=1)
     pad = np.pad(sd**2, 7, mode="symmetric")
     win = np.lib.stride_tricks.sliding_window_view(pad, (15, 15))
     local = np.sqrt(win.mean((2, 3)))
-    expect = np.maximum(CFG.imaging.threshold_k_sigma * np.where(sd > 1.5 * local, sd, local), 3.0)
+    hot = sd > (1 + 5 / np.sqrt(2 * (len(ref_frames) - 1))) * local
+    expect = np.maximum(CFG.imaging.threshold_k_sigma * np.where(hot, sd, local), 3.0)
     np.testing.assert_allclose(ref.threshold_dn, expect, atol=1e-3)
     # Read noise σ ≈ 2 DN inside the dome: the measured per-pixel σ says so.
     assert 1.7 < float(np.median(ref.sigma_dn[200:280, 280:360])) < 2.3
+
+
+def test_a_hot_pixel_keeps_its_own_threshold(ref_frames):
+    """A pixel far noisier than its neighbourhood (a hot pixel) keeps a threshold from its
+    own σ, so it cannot flicker above it; its neighbours keep theirs."""
+    frames = [f.copy() for f in ref_frames]
+    for i, f in enumerate(frames):
+        f[100, 200] = 40 if i % 2 else 10  # σ ≈ 15 DN against ≈ 2 DN around it
+    ref = NoLoadReference.from_frames(frames, CFG.imaging)
+    sd = np.stack(frames).astype(float).std(0, ddof=1)
+    assert ref.threshold_dn[100, 200] == pytest.approx(
+        CFG.imaging.threshold_k_sigma * sd[100, 200], rel=1e-4
+    )
+    assert ref.threshold_dn[100, 203] < 10.0
 
 
 def test_background_subtraction_does_not_wrap(ref_frames):

@@ -6,11 +6,15 @@ threshold), and that fixed pattern, subtracted under every spot, moved the spot 
 sub-pixel error that no averaging of frames removes (docs/imaging.md, "Spot centroid"). The
 variance averaged over a SIGMA_WINDOW_PX square follows any smooth change of the noise (shot
 noise under vignetting) with an error of about 1 %. A pixel much noisier than its
-neighbourhood (a hot pixel) keeps its own σ, so it cannot flicker above the threshold.
+neighbourhood (a hot pixel) keeps its own σ, so it cannot flicker above the threshold:
+"much" is HOT_SIGMA_Z standard errors of a σ estimated from N frames (1/√(2(N − 1))),
+so a pixel whose estimate is merely unlucky is not singled out (with 8 frames a fixed
+1.5× would pick 3 % of the pixels, all with too high a threshold).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -23,18 +27,24 @@ from tactiled.imaging.layout import SensorMap
 from tactiled.types import Frame
 
 SIGMA_WINDOW_PX = 15  # the neighbourhood whose mean variance sets a pixel's threshold
-HOT_SIGMA_RATIO = 1.5  # a pixel this much noisier than its neighbourhood keeps its own σ
+HOT_SIGMA_Z = 5.0  # a pixel this many standard errors noisier keeps its own σ (hot pixel)
 
 
-def threshold_sigma(sigma_dn: np.ndarray) -> np.ndarray:
+def hot_sigma_ratio(n_frames: int) -> float:
+    """σ_pixel / σ_neighbourhood above which a pixel is hot, for σ from n_frames frames:
+    1 + HOT_SIGMA_Z / √(2(n − 1)) (1.66 at 30 frames, 2.34 at 8)."""
+    return 1.0 + HOT_SIGMA_Z / math.sqrt(2.0 * max(n_frames - 1, 1))
+
+
+def threshold_sigma(sigma_dn: np.ndarray, n_frames: int) -> np.ndarray:
     """The σ the spot threshold uses: √ of the variance averaged over the pixel's
-    SIGMA_WINDOW_PX square (edges mirrored), or the pixel's own σ where that is more than
-    HOT_SIGMA_RATIO times larger (hot pixels)."""
+    SIGMA_WINDOW_PX square (edges mirrored), or the pixel's own σ (from n_frames frames)
+    where that is more than hot_sigma_ratio(n_frames) times larger (hot pixels)."""
     var = np.square(sigma_dn, dtype=np.float64)
     local = np.sqrt(
         cv2.blur(var, (SIGMA_WINDOW_PX, SIGMA_WINDOW_PX), borderType=cv2.BORDER_REFLECT)
     )
-    return np.where(sigma_dn > HOT_SIGMA_RATIO * local, sigma_dn, local)
+    return np.where(sigma_dn > hot_sigma_ratio(n_frames) * local, sigma_dn, local)
 
 
 @dataclass(frozen=True)
@@ -43,7 +53,7 @@ class NoLoadReference:
 
     mean_dn: np.ndarray  # (H, W) float32 background
     sigma_dn: np.ndarray  # (H, W) float32 per-pixel noise
-    threshold_dn: np.ndarray  # (H, W) float32 = max(k·threshold_sigma(σ), threshold_min_dn)
+    threshold_dn: np.ndarray  # (H, W) float32 = max(k·threshold_sigma(σ, N), threshold_min_dn)
     n_frames: int
 
     @property
@@ -81,7 +91,7 @@ class NoLoadReference:
         var = np.maximum(acc2 / n - mean * mean, 0.0) * (n / (n - 1))
         sigma = np.sqrt(var)
         thr = np.maximum(
-            imaging_cfg.threshold_k_sigma * threshold_sigma(sigma), imaging_cfg.threshold_min_dn
+            imaging_cfg.threshold_k_sigma * threshold_sigma(sigma, n), imaging_cfg.threshold_min_dn
         )
         return cls(
             mean_dn=mean.astype(np.float32),
