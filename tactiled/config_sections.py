@@ -156,9 +156,10 @@ class ImagingConfig:
     )
     sample_frames: int | None = opt(
         None,
-        "Frames combined per element (trimmed mean) into each controller sample; null: the "
-        "frames of one sensor interval (6 at 100 ms and 60 fps); 1: the newest frame only. "
-        "Urgent checks still use every single frame (docs/imaging.md, Controller samples).",
+        "Frames combined per element (Fn: median; shear: mean of the frames near the median) "
+        "into each controller sample; null: the largest odd count within one sensor interval "
+        "(5 at 100 ms and 60 fps); 1: the newest frame only. Urgent checks still use every "
+        "single frame (docs/imaging.md, Controller samples).",
         ge=1,
         le=1000,
     )
@@ -326,9 +327,9 @@ class ControlConfig:
     grip_hold_start_n: float = opt(
         0.45,
         "Stop force a soft or medium object is first held at, as a fingertip's total normal "
-        "force Σ fn (grip adaptation: it rises with the load the lift puts on the grip; "
-        "lower, a tilted wall creeps under the grip: Experiment II's cup slips 107 times at "
-        "0.2 N, 39 at 0.3 N, 21 at 0.45 N).",
+        "force Σ fn (grip adaptation: it rises with the load the lift puts on the grip). "
+        "Experiment II's cup slips 18 times at 0.2 N, 24 at 0.3 N, 25 at 0.45 N "
+        "(docs/twin.md).",
         gt=0,
         le=MAX_N,
     )

@@ -11,11 +11,11 @@ import yaml
 from tactiled.config import Config
 from tactiled.errors import DataError, Exit, InputMissing
 from tactiled.imaging.calibration import Calibration, ForceModel, NormalCurve
-from tactiled.imaging.extract import Extractor
+from tactiled.imaging.extract import CENTROID_KNEE_DN, Extractor
 from tactiled.imaging.layout import RING_COUNTS, SensorMap
 from tactiled.imaging.pipeline import Pipeline, dr_mm, light_drift_flagged
 from tactiled.imaging.reference import NoLoadReference, subtract_background
-from tactiled.sim.renderer import Renderer
+from tactiled.sim.renderer import Renderer, RendererParams
 from tactiled.types import Frame
 
 CFG = Config()
@@ -126,10 +126,31 @@ def test_reference_mean_sigma_and_threshold(ref_frames):
     stack = np.stack(ref_frames).astype(float)
     np.testing.assert_allclose(ref.mean_dn, stack.mean(0), atol=1e-4)
     np.testing.assert_allclose(ref.sigma_dn, stack.std(0, ddof=1), atol=1e-3)
-    expect = np.maximum(CFG.imaging.threshold_k_sigma * stack.std(0, ddof=1), 3.0)
+    # the threshold's σ: the variance's mean over the 15×15 neighbourhood (edges mirrored),
+    # the pixel's own where that is 5 standard errors (of a σ from N frames) larger
+    sd = stack.std(0, ddof=1)
+    pad = np.pad(sd**2, 7, mode="symmetric")
+    win = np.lib.stride_tricks.sliding_window_view(pad, (15, 15))
+    local = np.sqrt(win.mean((2, 3)))
+    hot = sd > (1 + 5 / np.sqrt(2 * (len(ref_frames) - 1))) * local
+    expect = np.maximum(CFG.imaging.threshold_k_sigma * np.where(hot, sd, local), 3.0)
     np.testing.assert_allclose(ref.threshold_dn, expect, atol=1e-3)
     # Read noise σ ≈ 2 DN inside the dome: the measured per-pixel σ says so.
     assert 1.7 < float(np.median(ref.sigma_dn[200:280, 280:360])) < 2.3
+
+
+def test_a_hot_pixel_keeps_its_own_threshold(ref_frames):
+    """A pixel far noisier than its neighbourhood (a hot pixel) keeps a threshold from its
+    own σ, so it cannot flicker above it; its neighbours keep theirs."""
+    frames = [f.copy() for f in ref_frames]
+    for i, f in enumerate(frames):
+        f[100, 200] = 40 if i % 2 else 10  # σ ≈ 15 DN against ≈ 2 DN around it
+    ref = NoLoadReference.from_frames(frames, CFG.imaging)
+    sd = np.stack(frames).astype(float).std(0, ddof=1)
+    assert ref.threshold_dn[100, 200] == pytest.approx(
+        CFG.imaging.threshold_k_sigma * sd[100, 200], rel=1e-4
+    )
+    assert ref.threshold_dn[100, 203] < 10.0
 
 
 def test_background_subtraction_does_not_wrap(ref_frames):
@@ -167,9 +188,10 @@ def test_extractor_matches_direct_computation(sensor_map, renderer, ref_frames):
         assert sp.g[i] == pytest.approx(g, rel=1e-5, abs=1e-3)
         assert sp.area_px[i] == np.count_nonzero(e)
         if g > 0:
+            w = e * e / (e + CENTROID_KNEE_DN)  # the centroid's weight
             ys, xs = np.mgrid[y0:y1, x0:x1]
-            assert sp.cx_px[i] == pytest.approx((xs * e).sum() / g, abs=1e-4)
-            assert sp.cy_px[i] == pytest.approx((ys * e).sum() / g, abs=1e-4)
+            assert sp.cx_px[i] == pytest.approx((xs * w).sum() / w.sum(), abs=1e-4)
+            assert sp.cy_px[i] == pytest.approx((ys * w).sum() / w.sum(), abs=1e-4)
         else:
             assert np.isnan(sp.cx_px[i]) and np.isnan(sp.cy_px[i])
     assert sp.saturated_px[30] == 1 and sp.saturated_px[0] == 0
@@ -422,3 +444,43 @@ def test_extractor_refuses_a_bad_frame(sensor_map, ref_frames):
         ex.extract(np.zeros((240, 320), np.uint8))
     with pytest.raises(DataError, match="expected a 640x480 uint8"):
         ex.extract(np.zeros((480, 640), np.float32))
+
+
+# ---------------------------------------------------------------------- sub-pixel centroid
+def _phase_error_px(extractor, renderer, sensor_map, fn_n: float) -> float:
+    """RMS centroid error of noise-free spots stepped across a pixel in 1/20 px (x, and y
+    at 0.37 of it), each element's mean error removed (a calibration takes it out)."""
+    k = sensor_map.n_elements
+    errs = []
+    for phase in np.arange(0.0, 1.0, 0.05):
+        ft = np.zeros((k, 2))
+        ft[:, 0] = phase * sensor_map.mm_per_px * renderer.params.shear_n_per_mm
+        ft[:, 1] = 0.37 * ft[:, 0]
+        sp = extractor.extract(renderer.render(0, np.full(k, fn_n), ft))
+        shift = renderer.spot_shift_px(ft)
+        errs.append(
+            np.stack([sp.cx_px - sensor_map.cx_px - shift[:, 0],
+                      sp.cy_px - sensor_map.cy_px - shift[:, 1]], 1)
+        )  # fmt: skip
+    e = np.array(errs)
+    return float(np.sqrt(np.mean(np.square(e - e.mean(0)))))
+
+
+def test_centroid_weights_cut_the_pixel_locking():
+    """W = E²/(E + knee) against the plain intensity-weighted centroid (W = E, knee 0) on
+    the same noise-free frames, threshold 8 DN (the default's 4σ): the kinked weight's
+    sub-pixel phase error is more than halved on small spots (measured 0.0053 → 0.0024 px
+    at 0.2 N) and smaller on large ones (0.0019 → 0.0016 px at 1 N); what remains is
+    mostly the renderer's rounding of each spot to whole DN."""
+    m = SensorMap.default()
+    params = RendererParams(read_noise_dn=0.0, led_drift_pct_per_min=0.0)
+    r = Renderer(m, params, seed=4)
+    k = m.n_elements
+    blank = [r.render(0, np.zeros(k), np.zeros((k, 2))) for _ in range(2)]
+    ref = NoLoadReference.from_frames(blank, dataclasses.replace(CFG.imaging, threshold_min_dn=8.0))
+    knee = Extractor(m, ref)
+    plain = Extractor(m, ref, centroid_knee_dn=0.0)
+    for fn_n, ratio in ((0.2, 0.6), (1.0, 0.95)):
+        e_knee = _phase_error_px(knee, r, m, fn_n)
+        e_plain = _phase_error_px(plain, r, m, fn_n)
+        assert e_knee <= ratio * e_plain, f"{fn_n} N: {e_knee:.5f} px vs plain {e_plain:.5f} px"

@@ -17,9 +17,10 @@ from tactiled.calibration.fit import fit_normal_curve, fit_shear_coefficients
 
 from tactiled.config import Config
 from tactiled.imaging.calibration import Calibration
+from tactiled.imaging.extract import Extractor
 from tactiled.imaging.layout import SensorMap
 from tactiled.imaging.pipeline import Pipeline, dr_mm
-from tactiled.imaging.sampling import SampleWindow, combine, frames_per_sample
+from tactiled.imaging.sampling import SampleWindow, combine, combine_steps, frames_per_sample
 from tactiled.sim.renderer import Renderer, RendererParams
 from tactiled.types import Frame, TactileReading
 from tests.helpers import false_slips, rest_loads
@@ -34,8 +35,21 @@ CAL_FRAMES = 16  # frames averaged per calibration level (the fit's own noise st
 NO_ZEROING = dataclasses.replace(CFG.control, contact_n=0.0)
 
 
+def todays_estimator(p: Pipeline) -> None:
+    """The single-frame estimator before controller samples and the centroid rework, the
+    baseline of the accuracy figures: the spot threshold from each pixel's own σ and the
+    plain intensity-weighted centroid (W = E)."""
+    ref = p.reference
+    im = CFG.imaging
+    thr = np.maximum(im.threshold_k_sigma * ref.sigma_dn, im.threshold_min_dn)
+    p.reference = dataclasses.replace(ref, threshold_dn=thr.astype(np.float32))
+    p.extractor = Extractor(p.map, p.reference, im.saturation_dn, centroid_knee_dn=0.0)
+    p._no_sat_ref = p.extractor.no_saturation
+
+
 class Rig:
-    def __init__(self, seed: int, shear_n_per_mm: float = 2.0):
+    def __init__(self, seed: int, shear_n_per_mm: float = 2.0, today: bool = False):
+        self.today = today  # today's single-frame estimator (todays_estimator)
         self.map = SensorMap.default()
         self.params = RendererParams(shear_n_per_mm=shear_n_per_mm)
         self.renderer = Renderer(self.map, self.params, seed=seed)
@@ -51,6 +65,8 @@ class Rig:
     def pipeline(self, cal: Calibration | None, control=NO_ZEROING) -> Pipeline:
         p = Pipeline(self.map, cal, CFG.imaging, control)
         p.set_reference(self.reference)
+        if self.today:
+            todays_estimator(p)
         return p
 
     def calibrate(self) -> Calibration:
@@ -89,11 +105,13 @@ class Rig:
         return Calibration.from_fit("sampling", m, curves, shear)
 
 
-def measure(shear_n_per_mm: float, n_frames: int, samples: int = 60, seed: int = 31):
+def measure(
+    shear_n_per_mm: float, n_frames: int, samples: int = 60, seed: int = 31, today: bool = False
+):
     """(shear RMSE, worst element shear RMSE, normal RMSE, worst normal) in N at the samples:
     held-out random loads 0.1–2 N, shear up to ±(0.25 · stiffness · 0.5) N, held for one
-    sensor interval each."""
-    rig = Rig(seed, shear_n_per_mm)
+    sensor interval each; calibrated and measured with today's estimator if `today`."""
+    rig = Rig(seed, shear_n_per_mm, today)
     p = rig.pipeline(rig.calibrate())
     window = SampleWindow.of(p, n_frames)
     rng = np.random.default_rng(7)
@@ -172,6 +190,18 @@ def test_combination_is_the_median_and_ignores_an_outlier():
     assert combine(v)[0] == pytest.approx(1.0)
 
 
+def test_shear_combination_averages_noise_and_keeps_a_step_whole():
+    step = 0.002
+    noise = np.array([[0.0101], [0.0099], [0.0103], [0.0097], [0.0100]])
+    assert combine_steps(noise, step)[0] == pytest.approx(noise.mean())  # all within: the mean
+    slip = np.array([[0.010], [0.010], [0.015], [0.015], [0.015]])  # a 0.005 step, 3 frames new
+    assert combine_steps(slip, step)[0] == pytest.approx(0.015)  # whole, not 3/5 of it
+    outlier = np.array([[0.010], [0.010], [0.010], [0.010], [0.5]])
+    assert combine_steps(outlier, step)[0] == pytest.approx(0.010)
+    even = np.array([[0.0], [0.0], [0.01], [0.01]])  # none within the step of the median
+    assert combine_steps(even, step)[0] == pytest.approx(0.005)  # the median then
+
+
 def test_frames_per_sample_is_odd_within_the_interval():
     assert frames_per_sample(None, 100.0, 60.0) == 5
     assert frames_per_sample(None, 100.0, 30.0) == 3
@@ -216,13 +246,16 @@ def test_single_frame_setting_gives_no_window():
 # ---------------------------------------------------------------------------- accuracy
 @pytest.mark.parametrize("stiffness", [2.0, 8.0])
 def test_shear_rmse_at_samples_halves_and_normal_does_not_worsen(stiffness):
-    """Shear RMSE at the 100 ms samples well below the single-frame figure, on the default
-    feelers and on feelers 4× stiffer; normal RMSE not worse. Measured 0.64× (docs/imaging.md:
-    the noise part halves; a sub-pixel centroid bias that no averaging removes stays)."""
+    """Shear RMSE at the 100 ms samples at most half of the single-frame figure of the
+    estimator as it was before (a frame alone, per-pixel σ threshold, plain centroid: the
+    baseline stays that figure), on the default feelers and on feelers 4× stiffer; normal
+    RMSE not worse than that baseline's, nor than a single frame of the estimator now."""
+    today = measure(stiffness, 1, today=True)
     one = measure(stiffness, 1)
     many = measure(stiffness, N_COMBINED)
-    assert many[0] <= 0.7 * one[0], f"shear {many[0]:.5f} N vs single frame {one[0]:.5f} N"
-    assert many[2] <= one[2] * 1.02, f"normal {many[2]:.5f} N vs single frame {one[2]:.5f} N"
+    assert many[0] <= 0.5 * today[0], f"shear {many[0]:.5f} N vs single frame {today[0]:.5f} N"
+    assert many[2] <= today[2], f"normal {many[2]:.5f} N vs single frame {today[2]:.5f} N"
+    assert many[2] <= one[2], f"normal {many[2]:.5f} N vs one frame now {one[2]:.5f} N"
 
 
 def test_no_false_slips_at_rest_600_samples():
@@ -252,14 +285,16 @@ def test_a_slip_anywhere_in_the_interval_shows_whole_in_one_sample():
 
 if __name__ == "__main__":
     for k_sh in (2.0, 8.0):
-        for n in (1, 3, N_COMBINED, PER_SAMPLE):
-            s, sw, f, fw = measure(k_sh, n)
+        for n, today in ((1, True), (1, False), (3, False), (N_COMBINED, False)):
+            s, sw, f, fw = measure(k_sh, n, today=today)
             print(
-                f"{k_sh:g} N/mm, {n} frame(s): shear RMSE {s:.5f} N (worst element {sw:.5f}),"
-                f" normal RMSE {f:.5f} N (worst {fw:.5f})"
+                f"{k_sh:g} N/mm, {n} frame(s){' (estimator before)' if today else ''}: shear RMSE"
+                f" {s:.5f} N (worst element {sw:.5f}), normal RMSE {f:.5f} N (worst {fw:.5f})"
             )
     for n in (1, N_COMBINED):
-        print(f"rest 600 samples, {n} frame(s): false slips, worst dr =", samples_at_rest(600, n))
+        for n_rest in (600, 6000):
+            print(f"rest {n_rest} samples, {n} frame(s): false slips, worst dr =",
+                  samples_at_rest(n_rest, n))  # fmt: skip
     for at in range(PER_SAMPLE):
         d = np.array(slip_dr(0.0045, N_COMBINED, at_frame=at))
         print(
