@@ -83,6 +83,7 @@ def at_sample(
         verdict = "carried" if rv.carried else "sliding"
         values = {"stage": verdict, "limit": rv.limit, "kept": round(rv.kept or 0.0, 4)}
         values["unwound"] = round(rv.unwound or 0.0, 4)
+        values["slips"] = max(rv.slips.values(), default=0)
         s._emit("grip_probe", t_ns, f.name, {**values, "stop_n": grip.hold_n})
     short, slip = grip.short(f.name)
     if short and grip.held and not s._raising():

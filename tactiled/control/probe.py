@@ -11,7 +11,7 @@ or reverses. Pure: positions and times come in, the verdict goes out; GripAdapte
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from tactiled.types import NS_PER_S
 
@@ -38,6 +38,12 @@ than this × Σ fn (over the fingertips). A slide's unwinds by about twice its k
 × REVERSE_MM, more still); a carried one's stays within the shear noise. Judged on the
 fall, not on the share kept: a tare left by the grip's crosstalk would keep a share of any
 load."""
+REVERSE_CREEP_SLIPS = 2
+"""Reverse probe: not carried when a finger slipped (dr > dr_mm, R10's slip event) at this
+many sensor samples or more while the lift went down and held still: the object creeps through the grip. Sweep seed
+70062, a very soft wall at its wall-travel limit with 4 % more grip than its weight needs,
+kept its load through the probe yet slipped at each of the probe's four samples, and slid
+out of the fingers during the lift; a carried object moves with the fingers (no slip)."""
 
 
 @dataclass
@@ -52,10 +58,20 @@ class Reverse:
     grip_n: float = 0.0  # Σ fn over the fingertips at the plateau
     kept: float | None = None  # the judged share of the load kept (None: not yet judged)
     unwound: float | None = None  # the load's fall along its direction ÷ Σ fn
+    slips: dict[str, int] = field(default_factory=dict)  # per finger: samples with a slip
+
+    @property
+    def creeping(self) -> bool:
+        return max(self.slips.values(), default=0) >= REVERSE_CREEP_SLIPS
 
     @property
     def carried(self) -> bool:
-        return self.unwound is not None and self.unwound < REVERSE_UNWOUND
+        return self.unwound is not None and self.unwound < REVERSE_UNWOUND and not self.creeping
+
+    def sample(self, finger: str, slipped: bool) -> None:
+        """A sensor sample of `finger` while the probe runs (before it is judged)."""
+        if slipped and self.kept is None:
+            self.slips[finger] = self.slips.get(finger, 0) + 1
 
     def lift_speed_mm_s(self, moved_mm: float) -> float:
         """The lift's velocity while the probe runs, at a finger cycle of a lift that has
