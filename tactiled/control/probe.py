@@ -38,12 +38,14 @@ than this × Σ fn (over the fingertips). A slide's unwinds by about twice its k
 × REVERSE_MM, more still); a carried one's stays within the shear noise. Judged on the
 fall, not on the share kept: a tare left by the grip's crosstalk would keep a share of any
 load."""
-REVERSE_CREEP_SLIPS = 2
+REVERSE_CREEP_SLIPS = 3
 """Reverse probe: not carried when a finger slipped (dr > dr_mm, R10's slip event) at this
-many sensor samples or more while the lift went down and held still: the object creeps through the grip. Sweep seed
-70062, a very soft wall at its wall-travel limit with 4 % more grip than its weight needs,
-kept its load through the probe yet slipped at each of the probe's four samples, and slid
-out of the fingers during the lift; a carried object moves with the fingers (no slip)."""
+many sensor samples or more while the lift went down and held still (about five samples:
+more than half of them), for the object creeps through the grip. A very soft wall's
+contact creeps now and then even when carried (sweep seed 70193, a 7 g box: 2 of 5 samples
+on each finger); seed 70062, at its wall-travel limit with 4 % more grip than its weight
+needs, kept its load through the probe yet slipped at 4 of 5 samples, and slid out of the
+fingers during the lift."""
 
 
 @dataclass
