@@ -38,14 +38,14 @@ than this × Σ fn (over the fingertips). A slide's unwinds by about twice its k
 × REVERSE_MM, more still); a carried one's stays within the shear noise. Judged on the
 fall, not on the share kept: a tare left by the grip's crosstalk would keep a share of any
 load."""
-REVERSE_CREEP_SLIPS = 3
+REVERSE_CREEP_SLIPS = 4
 """Reverse probe: not carried when a finger slipped (dr > dr_mm, R10's slip event) at this
-many sensor samples or more while the lift went down and held still (about five samples:
-more than half of them), for the object creeps through the grip. A very soft wall's
-contact creeps now and then even when carried (sweep seed 70193, a 7 g box: 2 of 5 samples
-on each finger); seed 70062, at its wall-travel limit with 4 % more grip than its weight
-needs, kept its load through the probe yet slipped at 4 of 5 samples, and slid out of the
-fingers during the lift."""
+many sensor samples or more while the lift went down and held still (about five samples):
+the object creeps through the grip, which a carried one, moving with the fingers, does not.
+A very soft wall's contact creeps now and then even when carried: in the sweep, the probes
+that found a load kept (its fall below REVERSE_UNWOUND) saw 0–3 slips on a finger where the
+object was then lifted (seeds 70153, 70185 with 10–13 % more grip than their weight needs:
+3), and 4 on seed 70062 (4 % more grip), which slid out of the fingers during the lift."""
 
 
 @dataclass

@@ -32,7 +32,7 @@ from tactiled.sim.physics import SHAPES, ObjectSpec, probe_delta_f
 from tactiled.sim.scenario import Scenario, Step
 
 LIFT_AT_S = 7.0
-DURATION_S = 11.0
+DURATION_S = 13.0  # the lift gets 6 s: a heavy soft object takes three raises and a probe
 MASS_BINS_G = (2, 10, 30, 60, 100, 150)
 THIN_WALL_BELOW_N_MM = 1.0  # walls softer than this are thin walls that can be crushed
 VERY_SOFT_BELOW_N_MM = 0.1
