@@ -10,16 +10,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import logging
 import sys
 
 import tactiled
 import tactiled.commands
 from tactiled.errors import Exit, TactiledError
-from tactiled.logsetup import setup_logging
-
-log = logging.getLogger("tactiled")
-
 
 # Commands that only talk to a running daemon: their modules import no OpenCV, numpy, numba
 # or canopen, and ``main`` registers only them, so an operator's `tactiled estop` starts in
@@ -74,9 +69,14 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    parser = build_parser(CLIENT_MODULES.get(_command_word(argv) or ""))
+    client = CLIENT_MODULES.get(_command_word(argv) or "")
+    parser = build_parser(client)
     args = parser.parse_args(argv)
-    setup_logging(verbose=args.verbose, quiet=args.quiet)
+    if client is None or args.verbose or args.quiet:
+        # a client command logs nothing unless asked to: it need not import logging
+        from tactiled.logsetup import setup_logging
+
+        setup_logging(verbose=args.verbose, quiet=args.quiet)
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return Exit.USAGE
@@ -91,7 +91,9 @@ def main(argv: list[str] | None = None) -> int:
     except BrokenPipeError:
         return Exit.OK
     except Exception as e:  # a bug: one line for the user, the traceback at debug level
-        log.debug("internal error", exc_info=True)
+        import logging
+
+        logging.getLogger("tactiled").debug("internal error", exc_info=True)
         print(
             f"tactiled: internal error: {type(e).__name__}: {e} (run with -vv for details)",
             file=sys.stderr,

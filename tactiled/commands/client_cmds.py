@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import logging
 import math
 import signal
 import sys
@@ -20,8 +19,6 @@ from typing import Any
 from tactiled.errors import ConfigError, DaemonUnreachable, Exit, TactiledError, Timeout
 from tactiled.runtime.client import Client
 from tactiled.runtime.paths import client_socket_path
-
-log = logging.getLogger("tactiled.client")
 
 
 def _add_socket(p: argparse.ArgumentParser) -> None:
@@ -85,7 +82,9 @@ def socket_path(args: argparse.Namespace) -> tuple[str, str]:
         except ConfigError as e:
             if getattr(args, "config", None):
                 raise
-            log.debug("config not used for the socket path: %s", e)
+            import logging  # here: a client command imports logging only to log
+
+            logging.getLogger("tactiled.client").debug("config not used for the socket path: %s", e)
     path, origin = client_socket_path(args.socket, config_socket)
     return str(path), origin
 
