@@ -31,7 +31,7 @@ own figures from READY on), ``load_late_causes`` (the cycles ≥ 0.5 ms late by 
 ``status.loop.late_cycles``), ``load_recording_state``, ``slip_to_bus_us_p99`` (frame arrival
 → a command decided at that frame on the bus: contact, class stop and re-push decisions),
 ``loop_rss_mb`` and ``companion_rss_mb`` (VmRSS at the end of the RT load run; with
-mlockall the loop's pages are locked as touched; LLVM's code is paged out once the kernels are
+mlockall the loop's pages are locked as touched; LLVM's pages are dropped once the kernels are
 loaded), ``loop_shared_mb`` (the part of the loop's RSS that is the shared-memory rings to the
 companion, counted in both processes' RSS) and ``loop_pss_mb`` (proportional set size: shared
 pages divided among the processes mapping them), ``cli_status_ms_p50`` (`tactiled status`, a whole

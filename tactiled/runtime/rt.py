@@ -168,6 +168,8 @@ def _library_mappings(smaps_path: str, library: str) -> list[tuple[int, int, boo
     with open(smaps_path) as f:
         for line in f:
             fields = line.split()
+            if not fields:
+                continue
             if "-" in fields[0] and len(fields) >= 5 and ":" not in fields[0]:  # a mapping
                 current = None
                 if len(fields) > 5 and library in fields[5]:
