@@ -10,6 +10,7 @@ import contextlib
 import ctypes
 import ctypes.util
 import errno
+import functools
 import gc
 import logging
 import os
@@ -26,6 +27,12 @@ M_TRIM_THRESHOLD = -1  # mallopt parameter
 GIL_SWITCH_S = 0.0001
 
 
+@functools.cache
+def _libc() -> ctypes.CDLL:
+    """The C library, loaded once: `find_library` runs `ldconfig -p` each time it is called."""
+    return ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+
+
 def _mlockall() -> str:
     """Lock what the process has touched, and all it touches from now on, in RAM.
 
@@ -35,7 +42,7 @@ def _mlockall() -> str:
     memory on the twin). The C heap is then never trimmed, so memory freed in one cycle is
     reused in the next without faulting again.
     """
-    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    libc = _libc()
     how = "applied (resident and future pages, locked as touched)"
     if libc.mlockall(MCL_CURRENT | MCL_FUTURE | MCL_ONFAULT) != 0:
         if ctypes.get_errno() != errno.EINVAL:
@@ -57,7 +64,7 @@ TIMER_SLACK_NS = 1
 def _timer_slack(ns: int) -> bool:
     """The calling thread's timer slack (default 50 µs, which every timed wake-up adds)."""
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc = _libc()
         return libc.prctl(PR_SET_TIMERSLACK, ns, 0, 0, 0) == 0
     except (OSError, AttributeError):
         return False
@@ -120,11 +127,8 @@ def apply_rt_options(rt: RuntimeConfig) -> dict[str, str]:
 def trim_heap() -> None:
     """Give the C heap that start-up freed back to the OS (``malloc_trim``): building the
     parts allocates and frees tens of MB, which mlockall would otherwise pin."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        libc.malloc_trim(0)
-    except (OSError, AttributeError):
-        pass  # not glibc: nothing to trim
+    with contextlib.suppress(OSError, AttributeError):  # not glibc: nothing to trim
+        _libc().malloc_trim(0)
 
 
 MADV_DONTNEED = 4
@@ -146,7 +150,7 @@ def release_compiler_pages(smaps_path: str = "/proc/self/smaps") -> str:
     if "llvmlite" not in sys.modules:
         return "not loaded"
     try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc = _libc()
         libc.munlock.argtypes = [ctypes.c_void_p, ctypes.c_size_t]
         libc.madvise.argtypes = [ctypes.c_void_p, ctypes.c_size_t, ctypes.c_int]
         before_kb = _rss_kb()
