@@ -368,6 +368,12 @@ class GripAdapter:
         self.reverse = Reverse(limit, lift_mm, dict(self._load_vec), grip_n=grip_n)
         return True
 
+    def on_slip(self, finger: str) -> None:
+        """A slip event (R10): a reverse probe under way counts it (a carried object does not
+        slip)."""
+        if self.reverse is not None:
+            self.reverse.on_slip(finger)
+
     def short(self, finger: str) -> tuple[bool, bool]:
         """(margin short or slipped, slipped) at the finger's last sample."""
         return self._short.get(finger, False), self._slipped.get(finger, False)

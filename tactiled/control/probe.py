@@ -70,9 +70,9 @@ class Reverse:
     def carried(self) -> bool:
         return self.unwound is not None and self.unwound < REVERSE_UNWOUND and not self.creeping
 
-    def sample(self, finger: str, slipped: bool) -> None:
-        """A sensor sample of `finger` while the probe runs (before it is judged)."""
-        if slipped and self.kept is None:
+    def on_slip(self, finger: str) -> None:
+        """A slip (R10) of `finger` at a sensor sample while the probe runs."""
+        if self.kept is None:  # not yet judged
             self.slips[finger] = self.slips.get(finger, 0) + 1
 
     def lift_speed_mm_s(self, moved_mm: float) -> float:

@@ -70,8 +70,7 @@ def on_sample(
         if by is not None and by is not f:
             values["bound_by"] = by.name
         s._emit("slip", t_ns, f.name, values)
-        if s._grip.reverse is not None:
-            s._grip.reverse.sample(f.name, True)  # a carried object does not slip (probe.py)
+        s._grip.on_slip(f.name)
         if repush and s._object_class is not None:
             s._go(f, "slip", tr.REPUSH, t_ns)
             s._emit_repush_start(f, t_ns, "slip")
