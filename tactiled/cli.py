@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 import tactiled
@@ -28,6 +29,36 @@ CLIENT_MODULES = {
 }
 
 
+class _Formatter(argparse.HelpFormatter):
+    """argparse's help formatter without its `shutil` import (zlib, bz2, lzma: 3 ms of every
+    client's start, since argparse builds a formatter per argument): the width is
+    shutil.get_terminal_size's, from $COLUMNS or the terminal."""
+
+    def __init__(
+        self, prog: str, indent_increment: int = 2, max_help_position: int = 24, width=None
+    ):
+        super().__init__(prog, indent_increment, max_help_position, width or _columns() - 2)
+
+
+def _columns() -> int:
+    try:
+        columns = int(os.environ.get("COLUMNS", "0"))
+    except ValueError:
+        columns = 0
+    if columns <= 0:
+        try:
+            columns = os.get_terminal_size(sys.__stdout__.fileno()).columns
+        except (AttributeError, ValueError, OSError):
+            columns = 0
+    return columns or 80
+
+
+class _Parser(argparse.ArgumentParser):
+    # subparsers are built with the parent's class, so every command gets the formatter
+    def __init__(self, *args, formatter_class=_Formatter, **kwargs):
+        super().__init__(*args, formatter_class=formatter_class, **kwargs)
+
+
 def _command_word(argv: list[str]) -> str | None:
     for a in argv:
         if not a.startswith("-"):
@@ -35,9 +66,9 @@ def _command_word(argv: list[str]) -> str | None:
     return None
 
 
-def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    """The full parser, or (``only``: a module name) one with just that module's commands."""
-    parser = argparse.ArgumentParser(
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The full parser, or (``command``: a client command) one with just that command."""
+    parser = _Parser(
         prog="tactiled",
         description="Optical three-axis tactile sensing and stiffness-controlled grasping daemon.",
         epilog="Exit codes: 0 ok, 1 negative result, 2 usage, 65 bad data, 66 missing input, "
@@ -51,15 +82,15 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     )
     parser.add_argument("-q", "--quiet", action="store_true", help="only warnings and errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    if only is not None:
-        names = [only]  # a client: no twin (its cameras and drives import OpenCV, canopen)
-    else:
-        import pkgutil  # here: a client command needs no module scan
+    if command in CLIENT_MODULES:
+        # a client: no twin (its cameras and drives import OpenCV, canopen), no module scan
+        module = importlib.import_module(f"tactiled.commands.{CLIENT_MODULES[command]}")
+        module.register(sub, only=command)
+        return parser
+    import pkgutil  # here: a client command needs no module scan
 
-        importlib.import_module("tactiled.sim")  # plugs the twin's camera and drives in
-
-        names = sorted(m.name for m in pkgutil.iter_modules(tactiled.commands.__path__))
-    for name in names:
+    importlib.import_module("tactiled.sim")  # plugs the twin's camera and drives in
+    for name in sorted(m.name for m in pkgutil.iter_modules(tactiled.commands.__path__)):
         if name.startswith("_"):
             continue
         module = importlib.import_module(f"tactiled.commands.{name}")
@@ -69,10 +100,11 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    client = CLIENT_MODULES.get(_command_word(argv) or "")
-    parser = build_parser(client)
+    command = _command_word(argv)
+    client = command in CLIENT_MODULES
+    parser = build_parser(command)
     args = parser.parse_args(argv)
-    if client is None or args.verbose or args.quiet:
+    if not client or args.verbose or args.quiet:
         # a client command logs nothing unless asked to: it need not import logging
         from tactiled.logsetup import setup_logging
 

@@ -48,6 +48,25 @@ def test_client_commands_import_no_heavy_module(argv):
     assert loaded == "", f"{argv[0]} imported {loaded}"
 
 
+# Standard modules an operator command need not pay for: typing and dataclasses (the protocol
+# types are plain classes), shutil (argparse's width), logging (only with -v/-q).
+SLOW_STDLIB = ("typing", "dataclasses", "shutil", "logging")
+
+
+@pytest.mark.parametrize("command", ["status", "estop", "grasp", "watch", "status --help"])
+def test_operator_commands_skip_slow_standard_modules(command):
+    argv = [*command.split(), "--socket", "/nonexistent/c.sock"]
+    out = subprocess.run(
+        [sys.executable, "-c", PROBE.format(argv=argv, heavy=set(SLOW_STDLIB))],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert out.returncode == 0, out.stderr
+    loaded = out.stdout.rsplit("LOADED:", 1)[1].strip()
+    assert loaded == "", f"{command} imported {loaded}"
+
+
 def test_the_probe_sees_heavy_imports_when_they_happen():
     """The check above can fail: a command that loads the camera stack is seen."""
     out = subprocess.run(

@@ -10,11 +10,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import signal
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 from tactiled.errors import ConfigError, DaemonUnreachable, Exit, TactiledError, Timeout
 from tactiled.runtime.client import Client
@@ -31,12 +30,14 @@ def _add_socket(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="config file, for runtime.socket (default: the usual search)")
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def _register_status(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("status", help="the running daemon's state")
     _add_socket(p)
     p.add_argument("--json", action="store_true", help="print the status object as it is")
     p.set_defaults(func=_status)
 
+
+def _register_watch(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("watch", help="live view of readings, grasp state and events")
     _add_socket(p)
     p.add_argument("--json", action="store_true", help="print the streamed objects, one per line")
@@ -48,17 +49,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.set_defaults(func=_watch)
 
-    for name, help_ in (
-        ("grasp", "enable the drives and grasp (soft touch, classify, re-push)"),
-        ("release", "open the fingers"),
-        ("reset", "clear a latched fault or emergency stop (drives stay disabled)"),
-        ("estop", "emergency stop: quick stop every axis, latched until reset"),
-    ):
+
+def _simple_command(name: str, help_: str) -> Callable[[argparse._SubParsersAction], None]:
+    def register_one(sub: argparse._SubParsersAction) -> None:
         p = sub.add_parser(name, help=help_)
         _add_socket(p)
         p.add_argument("--json", action="store_true", help="print the reply object")
         p.set_defaults(func=_simple, method=name)
 
+    return register_one
+
+
+def _register_lift(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("lift", help="move the lift axis by MM millimetres (+ up)")
     _add_socket(p)
     p.add_argument("mm", type=float, help="distance in mm")
@@ -66,10 +68,36 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true", help="print the reply object")
     p.set_defaults(func=_lift)
 
+
+def _register_wait_ready(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("wait-ready", help="wait until the daemon is ready (exit 75 on timeout)")
     _add_socket(p)
     p.add_argument("--timeout", type=float, default=30.0, metavar="S", help="seconds (default 30)")
     p.set_defaults(func=_wait_ready)
+
+
+COMMANDS = {
+    "status": _register_status,
+    "watch": _register_watch,
+    "grasp": _simple_command(
+        "grasp", "enable the drives and grasp (soft touch, classify, re-push)"
+    ),
+    "release": _simple_command("release", "open the fingers"),
+    "reset": _simple_command(
+        "reset", "clear a latched fault or emergency stop (drives stay disabled)"
+    ),
+    "estop": _simple_command("estop", "emergency stop: quick stop every axis, latched until reset"),
+    "lift": _register_lift,
+    "wait-ready": _register_wait_ready,
+}
+
+
+def register(sub: argparse._SubParsersAction, only: str | None = None) -> None:
+    """Every client command, or (``only``) just the one being run: argparse builds a parser
+    per command, a third of a client's start-up when all eight are built."""
+    for name, register_one in COMMANDS.items():
+        if only is None or name == only:
+            register_one(sub)
 
 
 def socket_path(args: argparse.Namespace) -> tuple[str, str]:
@@ -94,25 +122,25 @@ def _connect(args: argparse.Namespace, timeout_s: float = 5.0) -> Client:
     return Client.connect(path, origin, timeout_s=timeout_s)
 
 
-def _print_json(obj: Any) -> None:
+def _print_json(obj: object) -> None:
     sys.stdout.write(json.dumps(obj) + "\n")
     sys.stdout.flush()
 
 
 # ---------------------------------------------------------------------------- status
-def _num(v: Any, fmt: str = "{:.3f}") -> str:
+def _num(v: object, fmt: str = "{:.3f}") -> str:
     if isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v):
         return fmt.format(v)
     return "-" if v is None else str(v)
 
 
-def _fault_text(fault: Any) -> str | None:
+def _fault_text(fault: object) -> str | None:
     if isinstance(fault, dict):
         return str(fault.get("reason"))
     return None if fault is None else str(fault)
 
 
-def format_status(st: dict[str, Any]) -> str:
+def format_status(st: dict[str, object]) -> str:
     """The human view of a ``status`` object (``--json`` prints the object itself)."""
     d = st.get("daemon", {})
     lp = st.get("loop", {})
@@ -171,7 +199,7 @@ def _status(args: argparse.Namespace) -> int:
 _SHADES = " .:-=+*#%@"
 
 
-def _shade(v: Any, full_scale_n: float) -> str:
+def _shade(v: object, full_scale_n: float) -> str:
     x = v if isinstance(v, int | float) and math.isfinite(v) else 0.0
     if x <= 0:
         return "·"
@@ -217,11 +245,11 @@ def force_map(
 
 
 def format_watch(
-    state: dict[str, Any],
-    readings: dict[str, dict[str, Any]],
+    state: dict[str, object],
+    readings: dict[str, dict[str, object]],
     events: list[str],
     full_scale_n: float = 1.8,
-    layout: dict[str, Any] | None = None,
+    layout: dict[str, object] | None = None,
 ) -> str:
     out = [format_status(state), ""]
     maps = {
@@ -244,7 +272,7 @@ def format_watch(
     return "\n".join(out)
 
 
-def _state_line(st: dict[str, Any]) -> str:
+def _state_line(st: dict[str, object]) -> str:
     ctl = st.get("controller") or {}
     fingers = " ".join(
         f"{n}:{f.get('phase')}/{f.get('class') or '-'}/{_num(f.get('fmax_n'), '{:.2f}')}N"
@@ -256,7 +284,7 @@ def _state_line(st: dict[str, Any]) -> str:
     )
 
 
-def _event_line(ev: dict[str, Any]) -> str:
+def _event_line(ev: dict[str, object]) -> str:
     rest = {k: v for k, v in ev.items() if k not in ("class", "type", "t_ns", "finger")}
     who = f" {ev['finger']}" if ev.get("finger") else ""
     extra = " ".join(f"{k}={v}" for k, v in rest.items())
@@ -267,7 +295,7 @@ def _watch(args: argparse.Namespace) -> int:
     if not (0 < args.rate <= 100):
         raise TactiledError(f"--rate must be in (0, 100] Hz, got {args.rate:g}", Exit.USAGE)
     tty = sys.stdout.isatty() and not args.json
-    readings: dict[str, dict[str, Any]] = {}
+    readings: dict[str, dict[str, object]] = {}
     events: list[str] = []
     states = 0
     with _connect(args) as c:
@@ -309,7 +337,7 @@ def _simple(args: argparse.Namespace) -> int:
     return _report(args, args.method, result)
 
 
-def _report(args: argparse.Namespace, method: str, result: Any) -> int:
+def _report(args: argparse.Namespace, method: str, result: object) -> int:
     """Print the reply; a request the daemon declined (``accepted: false``) exits 1."""
     refused = isinstance(result, dict) and result.get("accepted") is False
     if args.json:
@@ -324,7 +352,7 @@ def _report(args: argparse.Namespace, method: str, result: Any) -> int:
     return Exit.FAILURE if refused else Exit.OK
 
 
-def _summary(result: Any) -> str:
+def _summary(result: object) -> str:
     if isinstance(result, dict):
         return ", ".join(f"{k} {v}" for k, v in result.items()) or "ok"
     return "ok" if result in (None, True) else str(result)
@@ -333,7 +361,7 @@ def _summary(result: Any) -> str:
 def _lift(args: argparse.Namespace) -> int:
     if not math.isfinite(args.mm):
         raise TactiledError(f"lift: MM must be a finite number, got {args.mm}", Exit.USAGE)
-    params: dict[str, Any] = {"mm": args.mm}
+    params: dict[str, object] = {"mm": args.mm}
     if args.speed is not None:
         if not (args.speed > 0 and math.isfinite(args.speed)):
             raise TactiledError(f"lift: --speed must be > 0 mm/s, got {args.speed}", Exit.USAGE)
@@ -380,13 +408,15 @@ def record_from_daemon(args: argparse.Namespace) -> int:
         )
     stop = {"now": False}
 
-    def on_signal(*_: Any) -> None:
+    def on_signal(*_: object) -> None:
         stop["now"] = True
+
+    import signal  # here: the other client commands need no signal module (its enums)
 
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         with _connect(args) as c:
-            params: dict[str, Any] = {"name": name}
+            params: dict[str, object] = {"name": name}
             if getattr(args, "format", None) == "mcap" or name.endswith(".mcap"):
                 params = {"name": name.removesuffix(".mcap"), "format": "mcap"}
             started = c.call("record.start", params)

@@ -30,7 +30,8 @@ log = logging.getLogger("tactiled.record")
 INTERRUPTED = 130
 
 
-def register(sub: argparse._SubParsersAction) -> None:
+def register(sub: argparse._SubParsersAction, only: str | None = None) -> None:
+    # one command: `only` (the client path's argument, tactiled/cli.py) changes nothing
     p = sub.add_parser(
         "record",
         help="record frames from a camera source to a recording directory",

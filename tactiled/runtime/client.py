@@ -17,7 +17,6 @@ import socket
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
 from tactiled.errors import DaemonUnreachable, Exit, TactiledError
 from tactiled.runtime import protocol as P
@@ -55,7 +54,7 @@ class Client:
         self.origin = origin
         self._buf = bytearray()
         self._next_id = 1
-        self.version: dict[str, Any] = self._read_object()
+        self.version: dict[str, object] = self._read_object()
         if "error" in self.version:  # refused at the door, e.g. too many clients
             e = self.version["error"]
             raise ClientError("connect", str(e.get("code")), str(e.get("message")))
@@ -122,7 +121,7 @@ class Client:
     def close(self) -> None:
         self.sock.close()
 
-    def _read_object(self) -> dict[str, Any]:
+    def _read_object(self) -> dict[str, object]:
         while True:
             nl = self._buf.find(b"\n")
             if nl >= 0:
@@ -149,7 +148,7 @@ class Client:
                 raise DaemonUnreachable(f"{self.path}: the daemon closed the connection")
             self._buf += data
 
-    def send(self, method: str, params: dict[str, Any] | None = None) -> int:
+    def send(self, method: str, params: dict[str, object] | None = None) -> int:
         req_id = self._next_id
         self._next_id += 1
         msg = {"id": req_id, "method": method, "params": params or {}}
@@ -159,7 +158,7 @@ class Client:
             raise DaemonUnreachable(f"{self.path}: connection lost: {e.strerror or e}") from None
         return req_id
 
-    def call(self, method: str, params: dict[str, Any] | None = None) -> Any:
+    def call(self, method: str, params: dict[str, object] | None = None) -> object:
         """Send one request and return its result; stream objects in between are skipped."""
         req_id = self.send(method, params)
         while True:
@@ -174,7 +173,7 @@ class Client:
                 raise ClientError(method, str(e.get("code")), str(e.get("message")))
             return obj.get("result")
 
-    def watch(self, rate_hz: float = 10.0) -> Iterator[dict[str, Any]]:
+    def watch(self, rate_hz: float = 10.0) -> Iterator[dict[str, object]]:
         """Subscribe and yield stream objects (``reading``, ``state``, ``event``, ...)."""
         self.call("watch", {"rate_hz": rate_hz})
         self.sock.settimeout(None)

@@ -13,9 +13,11 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any, NamedTuple
 
 import tactiled
+
+# No `typing` here: every client command imports this module, and typing is 5 ms of a
+# client's start.
 
 PROTOCOL_VERSION = 1
 MAX_LINE_BYTES = 64 * 1024  # a longer request line is refused (and skipped to its newline)
@@ -37,28 +39,44 @@ SHUTTING_DOWN = "shutting_down"
 
 
 class ProtocolError(Exception):
-    def __init__(self, code: str, message: str, req_id: Any = None):
+    def __init__(self, code: str, message: str, req_id: object = None):
         super().__init__(message)
         self.code = code
         self.message = message
         self.req_id = req_id
 
 
-# NamedTuples, not dataclasses: every client command imports this module, and dataclasses
-# (with inspect and ast) is a tenth of a bare client's start-up.
-class Param(NamedTuple):
-    kind: str  # "number" | "int" | "str" | "bool"
-    required: bool = False
-    gt: float | None = None
-    le: float | None = None
+# Plain slotted classes, not dataclasses or NamedTuples: every client command imports this
+# module; dataclasses (with inspect and ast) is a tenth of a bare client's start-up, and
+# each NamedTuple compiles generated source when it is defined.
+class Param:
+    __slots__ = ("kind", "required", "gt", "le")
+
+    def __init__(
+        self, kind: str, required: bool = False, gt: float | None = None, le: float | None = None
+    ):
+        self.kind = kind  # "number" | "int" | "str" | "bool"
+        self.required = required
+        self.gt = gt
+        self.le = le
 
 
-class Method(NamedTuple):
-    name: str
-    changes_state: bool  # needs a privileged peer (root, the daemon's user or the socket group)
-    params: dict[str, Param] | None = None
-    doc: str = ""
-    debug: bool = False  # exists only when the daemon runs with --debug-methods
+class Method:
+    __slots__ = ("name", "changes_state", "params", "doc", "debug")
+
+    def __init__(
+        self,
+        name: str,
+        changes_state: bool,
+        params: dict[str, Param] | None = None,
+        doc: str = "",
+        debug: bool = False,
+    ):
+        self.name = name
+        self.changes_state = changes_state  # needs a privileged peer (root, daemon user/group)
+        self.params = params or {}
+        self.doc = doc
+        self.debug = debug  # exists only when the daemon runs with --debug-methods
 
 
 METHODS: dict[str, Method] = {
@@ -100,13 +118,19 @@ METHODS: dict[str, Method] = {
 }
 
 
-class Request(NamedTuple):
-    id: Any
-    method: str
-    params: dict[str, Any]
+class Request:
+    __slots__ = ("id", "method", "params")
+
+    def __init__(self, id: object, method: str, params: dict[str, object]):
+        self.id = id
+        self.method = method
+        self.params = params
+
+    def __repr__(self) -> str:
+        return f"Request(id={self.id!r}, method={self.method!r}, params={self.params!r})"
 
 
-def version_object(pid: int, debug_methods: bool = False) -> dict[str, Any]:
+def version_object(pid: int, debug_methods: bool = False) -> dict[str, object]:
     return {
         "class": "VERSION",
         "name": "tactiled",
@@ -118,7 +142,7 @@ def version_object(pid: int, debug_methods: bool = False) -> dict[str, Any]:
     }
 
 
-def _check_param(method: str, name: str, spec: Param, value: Any, req_id: Any) -> Any:
+def _check_param(method: str, name: str, spec: Param, value: object, req_id: object) -> object:
     where = f"{method}: params.{name}"
     if spec.kind in ("number", "int"):
         if isinstance(value, bool) or not isinstance(value, int | float):
@@ -204,7 +228,7 @@ def parse_request(line: bytes, debug_methods: bool = False) -> Request:
         params = {}
     if not isinstance(params, dict):
         raise ProtocolError(INVALID_PARAMS, f"{method}: params must be an object", req_id)
-    spec_params = spec.params or {}
+    spec_params = spec.params
     unknown = set(params) - set(spec_params)
     if unknown:
         names = ", ".join(sorted(str(u)[:32] for u in unknown))
@@ -212,7 +236,7 @@ def parse_request(line: bytes, debug_methods: bool = False) -> Request:
         raise ProtocolError(
             INVALID_PARAMS, f"{method}: unknown params {names} (allowed: {allowed})", req_id
         )
-    clean: dict[str, Any] = {}
+    clean: dict[str, object] = {}
     for name, p in spec_params.items():
         if name in params:
             clean[name] = _check_param(method, name, p, params[name], req_id)
@@ -230,8 +254,8 @@ def _parse_int(text: str) -> int:
     return int(text)
 
 
-def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
+def _no_duplicate_keys(pairs: list[tuple[str, object]]) -> dict[str, object]:
+    out: dict[str, object] = {}
     for key, value in pairs:
         if key in out:
             raise ProtocolError(INVALID_REQUEST, f"duplicate key {key[:32]!r}")
@@ -239,7 +263,7 @@ def _no_duplicate_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _default(o: Any) -> Any:
+def _default(o: object) -> object:
     # numpy arrays and scalars, by duck type: clients must not import numpy (start-up time)
     if hasattr(o, "tolist"):
         return o.tolist()
@@ -250,7 +274,7 @@ def _default(o: Any) -> Any:
     return str(o)
 
 
-def encode(obj: dict[str, Any]) -> bytes:
+def encode(obj: dict[str, object]) -> bytes:
     """One protocol object → one line. NaN/inf become null (JSON has neither)."""
     text = json.dumps(obj, default=_default, separators=(",", ":"), allow_nan=True)
     if "NaN" in text or "Infinity" in text:
@@ -258,7 +282,7 @@ def encode(obj: dict[str, Any]) -> bytes:
     return text.encode() + b"\n"
 
 
-def _finite(o: Any) -> Any:
+def _finite(o: object) -> object:
     if isinstance(o, float):
         return o if math.isfinite(o) else None
     if isinstance(o, dict):
@@ -270,9 +294,9 @@ def _finite(o: Any) -> Any:
     return o
 
 
-def reply(req_id: Any, result: Any) -> dict[str, Any]:
+def reply(req_id: object, result: object) -> dict[str, object]:
     return {"id": req_id, "result": result}
 
 
-def error(req_id: Any, code: str, message: str) -> dict[str, Any]:
+def error(req_id: object, code: str, message: str) -> dict[str, object]:
     return {"id": req_id, "error": {"code": code, "message": message}}
