@@ -7,6 +7,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from tactiled.config import RuntimeConfig
 from tactiled.runtime.rt import SlackCollector, apply_rt_options
 
@@ -157,3 +159,42 @@ def test_compiler_pages_not_loaded_is_reported():
         capture_output=True, text=True, check=True,
     ).stdout.strip()  # fmt: skip
     assert out == "not loaded"
+
+
+HEAP_SCRIPT = """
+import ctypes
+from tactiled.config import RuntimeConfig
+from tactiled.runtime.rt import apply_rt_options
+
+libc = ctypes.CDLL("libc.so.6")
+libc.malloc.restype = ctypes.c_void_p
+libc.free.argtypes = [ctypes.c_void_p]
+
+
+def rss_kb():
+    return int(open("/proc/self/status").read().split("VmRSS:")[1].split()[0])
+
+
+def touched(n):
+    p = libc.malloc(n)
+    ctypes.memset(p, 1, n)
+    return p
+
+
+libc.free(touched(24 << 20))  # start-up frees a large block: glibc's threshold follows it
+status = apply_rt_options(RuntimeConfig(mlockall=True))["mlockall"]
+base = rss_kb()
+libc.free(touched(4 << 20))  # a rare large temporary of the loop
+print(status.startswith("applied"), rss_kb() - base)
+"""
+
+
+def test_a_large_block_freed_under_mlockall_leaves_the_loop():
+    """With mlockall the heap is never trimmed (no re-faulting in the cycle), so a large
+    block must not land there: it is mapped on its own and returned when freed."""
+    out = subprocess.run(
+        [sys.executable, "-c", HEAP_SCRIPT], capture_output=True, text=True, check=True
+    ).stdout.split()
+    if out[0] != "True":
+        pytest.skip("mlockall not permitted here")
+    assert int(out[1]) < 1024, f"{out[1]} kB of a freed 4 MiB block stayed resident"

@@ -13,9 +13,9 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import can
-import cantools
 from tactiled.drivers.servo.base import AXES, ServoFault
 from tactiled.drivers.servo.canbase import ENABLE_TIMEOUT_MS, AxisState, CanServoBackend
 from tactiled.drivers.servo.cia402_fsm import Goal
@@ -23,6 +23,9 @@ from tactiled.drivers.servo.cia402_fsm import Goal
 from tactiled import data as shipped
 from tactiled.config import AxisConfig, ServosConfig
 from tactiled.types import DriveState, FingerCommand, ServoFeedback
+
+if TYPE_CHECKING:
+    import cantools
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +62,10 @@ def axis_error_text(code: int) -> str:
 
 
 def load_dbc() -> cantools.database.can.Database:
+    # imported here: a CiA 402 rig (and the loop of every twin) need not hold cantools' 60
+    # modules, 3 MB of the loop's memory
+    import cantools
+
     return cantools.database.load_file(str(DBC_PATH))
 
 

@@ -94,7 +94,10 @@ def open_companion(
             "log_level": logging.getLevelName(logging.getLogger().level).lower(),
             "cpus": sorted(os.sched_getaffinity(0)),  # before the loop pins itself
         }
-        link = CompanionLink(boot, listen, can_io=can_io)
+        sensors = [(c.width_px, c.height_px, c.fps) for c in (cfg.camera.left, cfg.camera.right)]
+        link = CompanionLink(
+            boot, listen, can_io=can_io, frame_ring_bytes=L.frame_ring_bytes(sensors)
+        )
         link._cleanup = lambda: (
             listen.close(),
             remove_control_socket(socket_path, inode),
@@ -116,11 +119,12 @@ class CompanionLink:
         *,
         can_io: Any = None,
         clock: Any = None,
+        frame_ring_bytes: int = 16 << 20,
     ):
         self.boot = dict(boot)
         self.listen_sock = listen_sock
         self.msgs = RingWriter(L.MSG_RING_BYTES, "tactiled-msgs")
-        self.frames = RingWriter(L.FRAME_RING_BYTES, "tactiled-frames")
+        self.frames = RingWriter(frame_ring_bytes, "tactiled-frames")
         self.can_io = can_io
         self.clock = clock
         self.proc: subprocess.Popen | None = None
@@ -309,7 +313,8 @@ class CompanionLink:
         g = frame.gray
         h, w = g.shape[:2]
         hdr = L.FRAME_HDR.pack(L.FINGER_CODES.index(finger), frame.seq, frame.t_ns, h, w)
-        self.frames.put(L.FRAME, hdr + g.tobytes())
+        # the pixels go into the ring as they are: no 300 kB copies for the allocator to churn
+        self.frames.put(L.FRAME, hdr, memoryview(g.reshape(-1)))
 
     def flush_can(self) -> None:
         """The CAN frames of this wake-up, as one record."""

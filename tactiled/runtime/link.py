@@ -17,6 +17,8 @@ import marshal
 import struct
 from typing import Any
 
+from tactiled.runtime.shmring import REC_BYTES
+
 # message ring
 MSG_REPLY = 1  # (tag, reply object)
 MSG_READING = 2  # reading tuple (see reading_tuple)
@@ -31,8 +33,21 @@ FRAME_HDR = struct.Struct("<BxxxIqII")  # finger index, seq, t_ns, height, width
 FINGER_CODES = ("left", "right")
 
 MSG_RING_BYTES = 4 << 20
-FRAME_RING_BYTES = 16 << 20
+# The frame ring holds this long of every sensor's frames at its configured size and rate:
+# over a hundred of the companion's drain periods (2 ms). A slow disk is the recorder's
+# queue's to ride out (runtime/recorder.py, 4 s per sensor), not the ring's.
+FRAME_RING_S = 0.25
+FRAME_RING_MIN_FRAMES = 8  # and at least this many of the largest: a record is ≤ 1/4 ring
 DGRAM_MAX = 65536
+
+
+def frame_ring_bytes(sensors: list[tuple[int, int, float]]) -> int:
+    """Frame-ring capacity for sensors of (width_px, height_px, fps): FRAME_RING_S of all
+    their frames, at least FRAME_RING_MIN_FRAMES of the largest, in whole MiB."""
+    record = [w * h + FRAME_HDR.size + REC_BYTES for w, h, _ in sensors]
+    per_s = sum(n * fps for n, (_, _, fps) in zip(record, sensors, strict=True))
+    need = max(per_s * FRAME_RING_S, FRAME_RING_MIN_FRAMES * max(record))
+    return -(-int(need) // (1 << 20)) << 20
 
 
 def dumps(obj: Any) -> bytes:

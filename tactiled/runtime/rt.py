@@ -23,7 +23,9 @@ log = logging.getLogger("tactiled.rt")
 MCL_CURRENT = 1
 MCL_FUTURE = 2
 MCL_ONFAULT = 4  # Linux ≥ 4.4
-M_TRIM_THRESHOLD = -1  # mallopt parameter
+M_TRIM_THRESHOLD = -1  # mallopt parameters
+M_MMAP_THRESHOLD = -3
+MMAP_THRESHOLD_BYTES = 1 << 20
 GIL_SWITCH_S = 0.0001
 
 
@@ -40,7 +42,11 @@ def _mlockall() -> str:
     locked now, the rest as they are first touched. Without it mlockall faults in and pins
     every mapped page: whole thread stacks and shared libraries the loop never runs (4x the
     memory on the twin). The C heap is then never trimmed, so memory freed in one cycle is
-    reused in the next without faulting again.
+    reused in the next without faulting again. Blocks of 1 MiB and more are mapped and
+    unmapped on their own: left to adapt, glibc's threshold follows the largest block freed
+    at start-up (up to 32 MiB) and every rare large temporary would then stay in that
+    never-trimmed heap for good (9 MB more in 20 s with a recording on the twin). Frames
+    (300 kB) and the cycle's buffers stay in the heap.
     """
     libc = _libc()
     how = "applied (resident and future pages, locked as touched)"
@@ -54,6 +60,7 @@ def _mlockall() -> str:
             raise OSError(err, os.strerror(err))
     with contextlib.suppress(AttributeError):
         libc.mallopt(M_TRIM_THRESHOLD, 2**31 - 1)
+        libc.mallopt(M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES)
     return how
 
 

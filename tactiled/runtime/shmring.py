@@ -25,6 +25,8 @@ import mmap
 import os
 import struct
 
+Buffer = bytes | bytearray | memoryview  # 1-D, one byte per item
+
 _HDR = struct.Struct("<QQQQ8Q")
 _REC = struct.Struct("<IIQ")
 _U64 = struct.Struct("<Q")
@@ -59,11 +61,17 @@ class RingWriter:
         self._count = 0
         self._starts: collections.deque[int] = collections.deque()  # record start positions
         _HDR.pack_into(self._buf, 0, 0, 0, 0, 0, *([0] * USER_WORDS))
-        self.max_payload = capacity_bytes // 4 - REC_BYTES
+        self.max_payload = self.max_payload_for(capacity_bytes)
 
-    def put(self, kind: int, payload: bytes | bytearray | memoryview) -> bool:
-        """Append one record; False (and nothing written) only when it is too large."""
-        n = len(payload)
+    @staticmethod
+    def max_payload_for(capacity_bytes: int) -> int:
+        return capacity_bytes // 4 - REC_BYTES
+
+    def put(self, kind: int, payload: Buffer, *more: Buffer) -> bool:
+        """Append one record of ``payload`` and then ``more`` (1-D byte buffers, copied into
+        the ring as they are: a frame goes in without a joined copy); False (and nothing
+        written) only when it is too large."""
+        n = len(payload) + sum(len(b) for b in more)
         if n > self.max_payload:
             return False
         size = REC_BYTES + _pad8(n)
@@ -80,7 +88,11 @@ class RingWriter:
         else:
             self._reclaim(pos + size)
         self._count += 1
-        self._data[off + REC_BYTES : off + REC_BYTES + n] = payload
+        at = off + REC_BYTES
+        for chunk in (payload, *more):
+            end = at + len(chunk)
+            self._data[at:end] = chunk
+            at = end
         _REC.pack_into(self._data, off, n, kind, self._count)
         self._starts.append(pos)
         self._head = pos + size

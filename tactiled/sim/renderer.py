@@ -322,7 +322,9 @@ class Renderer:
         bg = self._bg_cache.get(q)
         if bg is None:
             scale = 1.0 + q * self.BG_STEP_DN / ref_dn if q else 1.0
-            bg_i16 = np.rint(self._bg * scale).astype(np.int16)
+            bg_i16 = np.empty(self._bg.shape, np.int16)
+            for r in range(0, bg_i16.shape[0], 64):  # no frame-sized float64 temporary
+                bg_i16[r : r + 64] = np.rint(self._bg[r : r + 64] * scale)
             bg = (bg_i16, np.clip(bg_i16, 0, 255).astype(np.uint8))
             if len(self._bg_cache) >= 4:
                 self._bg_cache.clear()
