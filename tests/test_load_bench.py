@@ -74,7 +74,7 @@ def test_run_reports_the_twin_beside_the_old_keys(monkeypatch):
         return r, SimpleNamespace(sock=Path(tmp) / "c.sock", stop=lambda: None)
 
     monkeypatch.setattr(load, "_run", fake_run)
-    monkeypatch.setattr(load, "_ms_p50", lambda cmd, n: 1.0)
+    monkeypatch.setattr(load, "_ms_p50", lambda cmds, n: [1.0] * len(cmds))
     monkeypatch.setattr(load.compileall, "compile_dir", lambda *a, **kw: True)
 
     out = load.run(quick=True)
@@ -83,3 +83,12 @@ def test_run_reports_the_twin_beside_the_old_keys(monkeypatch):
     rt_run = calls[1]
     assert {"rt": rt_run["rt"], "load": True, "duration_s": 3.0, "fleet": True} in calls
     assert [c["fleet"] for c in calls] == [False, False, True, False]
+
+
+def test_client_timings_are_taken_in_turns(tmp_path):
+    """cli and bare client alternate, so a neighbour that comes and goes shifts both."""
+    log = tmp_path / "order"
+    cmds = [["sh", "-c", f"echo {tag} >> {log}"] for tag in ("cli", "bare")]
+    p50s = load._ms_p50(cmds, 3)
+    assert log.read_text().split() == ["cli", "bare"] * 3
+    assert len(p50s) == 2 and all(t > 0 for t in p50s)

@@ -407,15 +407,20 @@ def fleet_twin(root: Path, rt: bool, duration_s: float, *, cpu_hogs: bool = True
     return out
 
 
-def _ms_p50(cmd: list[str], n: int) -> float:
-    times = []
+def _ms_p50(cmds: list[list[str]], n: int) -> list[float]:
+    """Median wall time of each command over n runs, taken in turns: both see the same host
+    (a noisy neighbour that comes and goes shifts both, not one)."""
+    times: list[list[float]] = [[] for _ in cmds]
     for _ in range(n):
-        t0 = time.perf_counter()
-        r = subprocess.run(cmd, capture_output=True, timeout=60)
-        times.append((time.perf_counter() - t0) * 1e3)
-        if r.returncode not in (0, 1):
-            raise TactiledError(f"bench load: {cmd[-3:]} exited {r.returncode}: {r.stderr[-200:]}")
-    return round(float(np.median(times)), 1)
+        for cmd, t in zip(cmds, times, strict=True):
+            t0 = time.perf_counter()
+            r = subprocess.run(cmd, capture_output=True, timeout=60)
+            t.append((time.perf_counter() - t0) * 1e3)
+            if r.returncode not in (0, 1):
+                raise TactiledError(
+                    f"bench load: {cmd[-3:]} exited {r.returncode}: {r.stderr[-200:]}"
+                )
+    return [round(float(np.median(t)), 1) for t in times]
 
 
 def run(quick: bool) -> dict[str, Any]:
@@ -432,8 +437,10 @@ def run(quick: bool) -> dict[str, Any]:
             # PYTHONDONTWRITEBYTECODE would compile every module at every start instead.
             compileall.compile_dir(str(Path(tactiled.__file__).parent), quiet=1)
             n = 5 if quick else 15
-            out["cli_status_ms_p50"] = _ms_p50([*_exe(), "status", "--socket", sock], n)
-            out["bare_client_ms_p50"] = _ms_p50([sys.executable, "-c", BARE_CLIENT, sock], n)
+            out["cli_status_ms_p50"], out["bare_client_ms_p50"] = _ms_p50(
+                [[*_exe(), "status", "--socket", sock], [sys.executable, "-c", BARE_CLIENT, sock]],
+                n,
+            )
         finally:
             daemon.stop()
         for key in ("missed_cycles", "lateness_us_p99", "lateness_us_max"):
