@@ -17,6 +17,7 @@ OLD_KEYS = {
     "load_duration_s",
     "cli_status_ms_p50",
     "bare_client_ms_p50",
+    "python_start_ms_p50",
     "idle_missed_cycles",
     "idle_lateness_us_p99",
     "idle_lateness_us_max",

@@ -36,7 +36,8 @@ loaded), ``loop_shared_mb`` (the part of the loop's RSS that is the shared-memor
 companion, counted in both processes' RSS) and ``loop_pss_mb`` (proportional set size: shared
 pages divided among the processes mapping them), ``cli_status_ms_p50`` (`tactiled status`, a whole
 CLI process with its bytecode compiled, as an install has it, against the idle daemon)
-against ``bare_client_ms_p50`` (a bare Python socket client doing the same request).
+against ``bare_client_ms_p50`` (a bare Python socket client doing the same request) and
+``python_start_ms_p50`` (``python -c pass``: what any Python client pays first).
 """
 
 from __future__ import annotations
@@ -437,8 +438,18 @@ def run(quick: bool) -> dict[str, Any]:
             # PYTHONDONTWRITEBYTECODE would compile every module at every start instead.
             compileall.compile_dir(str(Path(tactiled.__file__).parent), quiet=1)
             n = 5 if quick else 15
-            out["cli_status_ms_p50"], out["bare_client_ms_p50"] = _ms_p50(
-                [[*_exe(), "status", "--socket", sock], [sys.executable, "-c", BARE_CLIENT, sock]],
+            # and the interpreter's own start (site, .pth files: an editable install's
+            # import finder is ~30 ms of it on this host), which both clients pay
+            (
+                out["cli_status_ms_p50"],
+                out["bare_client_ms_p50"],
+                out["python_start_ms_p50"],
+            ) = _ms_p50(
+                [
+                    [*_exe(), "status", "--socket", sock],
+                    [sys.executable, "-c", BARE_CLIENT, sock],
+                    [sys.executable, "-c", "pass"],
+                ],
                 n,
             )
         finally:
