@@ -28,7 +28,8 @@ the twin is skipped (``load_fleet_skipped``).
 
 Keys: ``load_missed_cycles``, ``load_lateness_us_p99``, ``load_lateness_us_max`` (the loop's
 own figures from READY on), ``load_late_causes`` (the cycles ≥ 0.5 ms late by cause,
-``status.loop.late_cycles``), ``load_recording_state``, ``slip_to_bus_us_p99`` (frame arrival
+``status.loop.late_cycles``), ``load_recording_state``, ``load_lost_frames`` (frames the
+companion read too late: the frame ring overwritten), ``slip_to_bus_us_p99`` (frame arrival
 → a command decided at that frame on the bus: contact, class stop and re-push decisions),
 ``loop_rss_mb`` and ``companion_rss_mb`` (VmRSS at the end of the RT load run; with
 mlockall the loop's pages are locked as touched; LLVM's pages are dropped once the kernels are
@@ -337,6 +338,8 @@ def _run(
             "loop_pss_mb": _rss_mb(d.proc.pid, "Pss", "smaps_rollup"),
             "companion_rss_mb": _rss_mb(companion),
             "recording_state": (st["daemon"].get("recording") or {}).get("state"),
+            # frames the loop handed off that the companion read too late (ring overwritten)
+            "lost_frames": (st["daemon"].get("companion") or {}).get("lost_frames"),
             **counts,
         }
         if sub is not None:
@@ -377,6 +380,7 @@ LOAD_KEYS = (
     "state",
     "sched",
     "recording_state",
+    "lost_frames",
     "status",
     "status_errors",
     "watch_objects",
