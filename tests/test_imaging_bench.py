@@ -14,7 +14,7 @@ from tactiled.imaging.layout import SensorMap
 def test_blob_baseline_finds_the_loaded_elements():
     """The baseline is a fair competitor: it detects the same contacts as the pipeline."""
     s = bench.Setup(SensorMap.default(), n_frames=4, n_loaded=9)
-    blob = bench.BlobBaseline(s.pipeline)
+    blob = bench.BlobBaseline(s.pipeline, s.reference)
     for frame, (fn, _) in zip(s.frames, s.loads, strict=True):
         ours = s.pipeline.process(frame)
         theirs = blob.process(frame)

@@ -35,15 +35,14 @@ CAL_FRAMES = 16  # frames averaged per calibration level (the fit's own noise st
 NO_ZEROING = dataclasses.replace(CFG.control, contact_n=0.0)
 
 
-def todays_estimator(p: Pipeline) -> None:
+def todays_estimator(p: Pipeline, ref) -> None:
     """The single-frame estimator before controller samples and the centroid rework, the
     baseline of the accuracy figures: the spot threshold from each pixel's own σ and the
     plain intensity-weighted centroid (W = E)."""
-    ref = p.reference
     im = CFG.imaging
     thr = np.maximum(im.threshold_k_sigma * ref.sigma_dn, im.threshold_min_dn)
-    p.reference = dataclasses.replace(ref, threshold_dn=thr.astype(np.float32))
-    p.extractor = Extractor(p.map, p.reference, im.saturation_dn, centroid_knee_dn=0.0)
+    ref = dataclasses.replace(ref, threshold_dn=thr.astype(np.float32))
+    p.extractor = Extractor(p.map, ref, im.saturation_dn, centroid_knee_dn=0.0)
     p._no_sat_ref = p.extractor.no_saturation
 
 
@@ -64,9 +63,9 @@ class Rig:
 
     def pipeline(self, cal: Calibration | None, control=NO_ZEROING) -> Pipeline:
         p = Pipeline(self.map, cal, CFG.imaging, control)
-        p.set_reference(self.reference)
+        ref = p.set_reference(self.reference)
         if self.today:
-            todays_estimator(p)
+            todays_estimator(p, ref)
         return p
 
     def calibrate(self) -> Calibration:

@@ -32,6 +32,7 @@ from tactiled.config import Config
 from tactiled.imaging.calibration import ForceModel
 from tactiled.imaging.layout import SensorMap
 from tactiled.imaging.pipeline import Pipeline
+from tactiled.imaging.reference import NoLoadReference
 from tactiled.sim.renderer import Renderer
 from tactiled.types import Frame, Health, TactileReading
 
@@ -102,7 +103,7 @@ class Setup:
             self.renderer.render(i * FRAME_NS, z1, z2) for i in range(cfg.imaging.reference_frames)
         ]
         self.pipeline = Pipeline(sensor_map, None, cfg.imaging, cfg.control)
-        self.pipeline.set_reference(ref)
+        self.reference = self.pipeline.set_reference(ref)
         rng = np.random.default_rng(seed)
         self.loads = [_grasp_loads(rng, k, n_loaded) for _ in range(n_frames)]
         self.frames = [
@@ -137,10 +138,8 @@ class BlobBaseline:
 
     SPOT_LEVEL_DN = 60.0
 
-    def __init__(self, pipeline: Pipeline):
+    def __init__(self, pipeline: Pipeline, ref: NoLoadReference):
         self.p = pipeline
-        ref = pipeline.reference
-        assert ref is not None
         self.bg_u8 = np.clip(np.rint(ref.mean_dn + ref.threshold_dn), 0, 255).astype(np.uint8)
         params = cv2.SimpleBlobDetector_Params()
         params.blobColor = 255
@@ -210,7 +209,7 @@ def run(quick: bool) -> dict[str, float | int]:
     main = Setup(SensorMap.default(), n_frames, n_loaded=9)
     with one_thread():
         ours = _times_us(main.pipeline.process, main.frames, reps)
-        blob = BlobBaseline(main.pipeline)
+        blob = BlobBaseline(main.pipeline, main.reference)
         base = _times_us(blob.process, main.frames, max(reps // 5, 50))
         out["extract_us_p50"] = round(float(np.median(ours)), 2)
         out["extract_us_p99"] = round(float(np.percentile(ours, 99)), 2)

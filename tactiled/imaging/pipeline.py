@@ -51,7 +51,6 @@ class Pipeline:
         self.control = control_cfg
         self.model = ForceModel(self.cal, control_cfg.contact_n)
         self.centroid_shear = control_cfg.centroid == "shear"
-        self.reference: NoLoadReference | None = None
         self.extractor: Extractor | None = None
         self._light = 1.0
         self._shape = (sensor_map.height_px, sensor_map.width_px)
@@ -72,7 +71,11 @@ class Pipeline:
 
     # ------------------------------------------------------------------ reference
     def set_reference(self, frames: Sequence[Frame | np.ndarray]) -> NoLoadReference:
-        """Take the no-load reference from frames with nothing touching (DataError if bad)."""
+        """Take the no-load reference from frames with nothing touching (DataError if bad).
+
+        The extractor keeps what imaging needs of it (the threshold level at the elements'
+        windows); the full-frame arrays (three of 1.2 MB at 640 × 480) are returned, not
+        kept: the real-time loop holds no copy it never reads."""
         ref = NoLoadReference.from_frames(frames, self.imaging)
         if ref.shape != self._shape:
             h, w = ref.shape
@@ -80,7 +83,6 @@ class Pipeline:
                 f"no-load reference: frames are {w}x{h}, the sensor map expects "
                 f"{self._shape[1]}x{self._shape[0]}"
             )
-        self.reference = ref
         self.extractor = Extractor(self.map, ref, self.imaging.saturation_dn)
         self._no_sat_ref = self.extractor.no_saturation
         self._light = 1.0
