@@ -30,9 +30,9 @@ CLIENT_MODULES = {
 
 
 class _Formatter(argparse.HelpFormatter):
-    """argparse's help formatter without its `shutil` import (zlib, bz2, lzma: 3 ms of every
-    client's start, since argparse builds a formatter per argument): the width is
-    shutil.get_terminal_size's, from $COLUMNS or the terminal."""
+    """argparse's help formatter without its `shutil` import (with zlib, bz2, lzma: ~5 ms of
+    a client's start by `python -X importtime`; argparse builds a formatter per argument).
+    The width is shutil.get_terminal_size's: $COLUMNS, else the terminal's, else 80."""
 
     def __init__(
         self, prog: str, indent_increment: int = 2, max_help_position: int = 24, width=None

@@ -94,7 +94,7 @@ COMMANDS = {
 
 def register(sub: argparse._SubParsersAction, only: str | None = None) -> None:
     """Every client command, or (``only``) just the one being run: argparse builds a parser
-    per command, a third of a client's start-up when all eight are built."""
+    per command, and all eight cost a client's start 5 ms more than the one it runs."""
     for name, register_one in COMMANDS.items():
         if only is None or name == only:
             register_one(sub)

@@ -16,8 +16,8 @@ import math
 
 import tactiled
 
-# No `typing` here: every client command imports this module, and typing is 5 ms of a
-# client's start.
+# No `typing` here: every client command imports this module, and typing is ~5 ms of a
+# client's start (`python -X importtime`).
 
 PROTOCOL_VERSION = 1
 MAX_LINE_BYTES = 64 * 1024  # a longer request line is refused (and skipped to its newline)
