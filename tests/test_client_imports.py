@@ -37,15 +37,20 @@ print("LOADED:" + ",".join(sorted(m for m in sys.modules if m.split(".")[0] in {
     ],
 )
 def test_client_commands_import_no_heavy_module(argv):
+    loaded = _loaded(argv, HEAVY)
+    assert loaded == "", f"{argv[0]} imported {loaded}"
+
+
+def _loaded(argv: list[str], modules: tuple[str, ...]) -> str:
+    """Which of ``modules`` (top-level names) `tactiled ARGV` imported, comma-separated."""
     out = subprocess.run(
-        [sys.executable, "-c", PROBE.format(argv=argv, heavy=set(HEAVY))],
+        [sys.executable, "-c", PROBE.format(argv=argv, heavy=set(modules))],
         capture_output=True,
         text=True,
         timeout=60,
     )
     assert out.returncode == 0, out.stderr
-    loaded = out.stdout.rsplit("LOADED:", 1)[1].strip()
-    assert loaded == "", f"{argv[0]} imported {loaded}"
+    return out.stdout.rsplit("LOADED:", 1)[1].strip()
 
 
 # Standard modules an operator command need not pay for: typing and dataclasses (the protocol
@@ -55,24 +60,12 @@ SLOW_STDLIB = ("typing", "dataclasses", "shutil", "logging")
 
 @pytest.mark.parametrize("command", ["status", "estop", "grasp", "watch", "status --help"])
 def test_operator_commands_skip_slow_standard_modules(command):
-    argv = [*command.split(), "--socket", "/nonexistent/c.sock"]
-    out = subprocess.run(
-        [sys.executable, "-c", PROBE.format(argv=argv, heavy=set(SLOW_STDLIB))],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert out.returncode == 0, out.stderr
-    loaded = out.stdout.rsplit("LOADED:", 1)[1].strip()
+    loaded = _loaded([*command.split(), "--socket", "/nonexistent/c.sock"], SLOW_STDLIB)
     assert loaded == "", f"{command} imported {loaded}"
 
 
 def test_the_probe_sees_heavy_imports_when_they_happen():
-    """The check above can fail: a command that loads the camera stack is seen."""
-    out = subprocess.run(
-        [sys.executable, "-c", PROBE.format(argv=["servo", "--help"], heavy=set(HEAVY))],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    assert "numpy" in out.stdout.rsplit("LOADED:", 1)[1]
+    """The checks above can fail: a command that loads the camera stack (and logging) is
+    seen."""
+    assert "numpy" in _loaded(["servo", "--help"], HEAVY).split(",")
+    assert "logging" in _loaded(["servo", "--help"], SLOW_STDLIB).split(",")
