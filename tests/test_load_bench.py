@@ -4,6 +4,7 @@ written as MCAP; and the keys `tactiled bench --only load` reports beside the ol
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -93,3 +94,11 @@ def test_client_timings_are_taken_in_turns(tmp_path):
     p50s = load._ms_p50(cmds, 3)
     assert log.read_text().split() == ["cli", "bare"] * 3
     assert len(p50s) == 2 and all(t > 0 for t in p50s)
+
+
+def test_host_steal_is_read_from_the_steal_column(tmp_path):
+    stat = tmp_path / "stat"
+    stat.write_text("cpu  3080637 1614707 416714 2418703 26460 0 17043 250 0 0\ncpu0 1 2\n")
+    assert load._host_steal_ms(str(stat)) == 250 * 1000.0 / os.sysconf("SC_CLK_TCK")
+    stat.write_text("cpu  1 2 3\n")  # a kernel without the column
+    assert load._host_steal_ms(str(stat)) is None

@@ -29,7 +29,9 @@ the twin is skipped (``load_fleet_skipped``).
 Keys: ``load_missed_cycles``, ``load_lateness_us_p99``, ``load_lateness_us_max`` (the loop's
 own figures from READY on), ``load_late_causes`` (the cycles ≥ 0.5 ms late by cause,
 ``status.loop.late_cycles``), ``load_recording_state``, ``load_lost_frames`` (frames the
-companion read too late: the frame ring overwritten), ``slip_to_bus_us_p99`` (frame arrival
+companion read too late: the frame ring overwritten), ``load_host_steal_ms`` (CPU time the
+hypervisor gave other guests during the run, all CPUs, from /proc/stat: on a VM the cause of
+the late ``wake-up`` no scheduling inside it prevents), ``slip_to_bus_us_p99`` (frame arrival
 → a command decided at that frame on the bus: contact, class stop and re-push decisions),
 ``loop_rss_mb`` and ``companion_rss_mb`` (VmRSS at the end of the RT load run; with
 mlockall the loop's pages are locked as touched; LLVM's pages are dropped once the kernels are
@@ -103,6 +105,17 @@ def end_process(proc: subprocess.Popen, timeout_s: float = 20.0) -> int:
             proc.kill()
             proc.wait()
     return proc.returncode
+
+
+def _host_steal_ms(stat_path: str = "/proc/stat") -> float | None:
+    """CPU time the hypervisor took from this machine's CPUs so far (/proc/stat ``steal``,
+    summed over CPUs), ms; None where the kernel does not count it."""
+    try:
+        with open(stat_path, encoding="ascii") as f:
+            fields = f.readline().split()
+        return int(fields[8]) * 1000.0 / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def _rss_mb(pid: int | None, field: str = "VmRSS", path: str = "status") -> float | None:
@@ -286,6 +299,7 @@ def _run(
         while not d.call("status")["controller"]["object_class"]:
             time.sleep(0.05)
         before = d.call("status")["loop"]
+        steal_before = _host_steal_ms()
         fleet_before = sub.snapshot() if sub is not None else {}
         recording: dict[str, Any] = {}
         if load:
@@ -318,6 +332,7 @@ def _run(
         else:
             stop.wait(duration_s)
         st = d.call("status")
+        steal_after = _host_steal_ms()
         fleet_after = sub.snapshot() if sub is not None else {}
         if load:
             d.call("record.stop")
@@ -340,6 +355,12 @@ def _run(
             "recording_state": (st["daemon"].get("recording") or {}).get("state"),
             # frames the loop handed off that the companion read too late (ring overwritten)
             "lost_frames": (st["daemon"].get("companion") or {}).get("lost_frames"),
+            # what a late `wake-up` of a FIFO loop can be on a VM: the host ran another guest
+            "host_steal_ms": (
+                None
+                if steal_before is None or steal_after is None
+                else round(steal_after - steal_before, 1)
+            ),
             **counts,
         }
         if sub is not None:
@@ -381,6 +402,7 @@ LOAD_KEYS = (
     "sched",
     "recording_state",
     "lost_frames",
+    "host_steal_ms",
     "status",
     "status_errors",
     "watch_objects",
