@@ -117,9 +117,9 @@ class CompanionLink:
         boot: dict[str, Any],
         listen_sock: socket.socket,
         *,
+        frame_ring_bytes: int,
         can_io: Any = None,
         clock: Any = None,
-        frame_ring_bytes: int = 16 << 20,
     ):
         self.boot = dict(boot)
         self.listen_sock = listen_sock
