@@ -435,8 +435,8 @@ def fleet_twin(root: Path, rt: bool, duration_s: float, *, cpu_hogs: bool = True
 
 
 def _ms_p50(cmds: list[list[str]], n: int) -> list[float]:
-    """Median wall time of each command over n runs, taken in turns: both see the same host
-    (a noisy neighbour that comes and goes shifts both, not one)."""
+    """Median wall time of each command over n runs, taken in turns: all see the same host
+    (a noisy neighbour that comes and goes shifts every figure, not one)."""
     times: list[list[float]] = [[] for _ in cmds]
     for _ in range(n):
         for cmd, t in zip(cmds, times, strict=True):
